@@ -1,0 +1,14 @@
+"""enginesim: a vectorised batch simulator of large two-stroke marine engines for testing
+engine control software. See README.md and DESIGN.md."""
+import jax as _jax
+
+# float64 runs (the accuracy reference) need JAX's 64-bit mode; every array the package
+# makes carries an explicit dtype, so float32 runs stay float32 with it switched on.
+_jax.config.update("jax_enable_x64", True)
+
+from .catalog import list_engines, load_engine  # noqa: E402
+from .spec import EngineFileError, EngineSpec, parse_engine  # noqa: E402
+
+__version__ = "0.1.0"
+__all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
+           "__version__"]

@@ -1,0 +1,62 @@
+"""Stage 3, cylinders: single-zone first law for an open system, all cylinders at once
+(paper sec. "Simplified Thermodynamics"). Second-order (Heun) step in time."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .gasflow import mass_flow
+from .params import PlantParams
+
+
+def port_area(params: PlantParams, x):
+    """Effective scavenge port area (m2) at piston travel x: uncovered height x width x Cd."""
+    return params.port_cd_width * jnp.maximum(x - params.port_x_open, 0.0)
+
+
+def valve_area(params: PlantParams, lift):
+    """Effective exhaust valve area (m2): curtain area, limited by the seat area."""
+    d = params.ev_diameter
+    return params.ev_cd * jnp.minimum(jnp.pi * d * lift, jnp.pi / 4.0 * d * d)
+
+
+class Boundary(NamedTuple):
+    """What the cylinders see at one instant: vol, dvdt (m3, m3/s), heat (W), all (C,);
+    cda (C, 3) effective areas of scavenge port, exhaust valve and start-air valve."""
+    vol: jnp.ndarray
+    dvdt: jnp.ndarray
+    cda: jnp.ndarray
+    heat: jnp.ndarray
+
+
+def rates(params: PlantParams, mass, temp, b: Boundary, p_b, t_b):
+    """dm/dt, dT/dt and pressure of every cylinder, shapes (C,).
+
+    p_b, t_b: (3,) the reservoirs behind the three restrictions of `b.cda`.
+
+    dT/dt = (Q - p dV/dt + sum_k mdot_k (h_k - u)) / (m c_v), with h_k the upstream enthalpy
+    (reservoir for inflow, cylinder for outflow) and mdot_k > 0 into the cylinder; this is
+    the paper's equation with the in- and outflow terms written per restriction.
+    """
+    p = mass * params.gas_r * temp / b.vol
+    mdot = mass_flow(params, b.cda, p_b, t_b, p[:, None], temp[:, None])     # (C, 3) inflow
+    t_up = jnp.where(mdot > 0.0, t_b, temp[:, None])
+    enthalpy = jnp.sum(mdot * (params.cp * t_up - params.cv * temp[:, None]), axis=-1)
+    dm = jnp.sum(mdot, axis=-1)
+    dtemp = (b.heat - p * b.dvdt + enthalpy) / (mass * params.cv)
+    return dm, dtemp, p
+
+
+def advance(params: PlantParams, mass, temp, start: Boundary, end: Boundary, p_b, t_b):
+    """Heun step over dt between the boundaries at the two ends of the step (volume and
+    valve areas are known functions of time over the step). Second order because explicit
+    Euler at 1 ms moves pmax and IMEP by more than 2 % against 0.1 ms.
+    Returns mass, temperature at the end and the pressures at both ends, (C,) each."""
+    dt = params.dt_s
+    dm0, dT0, p0 = rates(params, mass, temp, start, p_b, t_b)
+    dm1, dT1, _ = rates(params, mass + dt * dm0, temp + dt * dT0, end, p_b, t_b)
+    m1 = mass + 0.5 * dt * (dm0 + dm1)
+    t1 = temp + 0.5 * dt * (dT0 + dT1)
+    p1 = m1 * params.gas_r * t1 / end.vol
+    return m1, t1, p0, p1

@@ -1,0 +1,22 @@
+"""Crank-slider kinematics, per cylinder (paper sec. "Torque computation")."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .params import PlantParams
+
+
+def piston(params: PlantParams, phi):
+    """Piston travel, volume and lever arm at local crank angle phi (rad after TDC).
+
+    Returns (x, V, g), each shaped like phi: x travel from TDC (m), V cylinder volume (m3),
+    g = r (sin phi + lambda sin 2phi / (2 sqrt(1 - lambda^2 sin^2 phi))) (m), the paper's
+    torque lever arm; dV/dphi = A_piston * g.
+    """
+    r, lam = params.crank_radius, params.rod_ratio
+    s, c = jnp.sin(phi), jnp.cos(phi)
+    root = jnp.sqrt(1.0 - (lam * s) ** 2)
+    x = r * (1.0 - c) + r / lam * (1.0 - root)
+    vol = params.clearance_volume + params.piston_area * x
+    g = r * (s + lam * s * c / root)
+    return x, vol, g

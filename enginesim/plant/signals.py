@@ -1,0 +1,39 @@
+"""Named signals in engineering units from (possibly batched or recorded) plant states."""
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import piston
+from .params import BAR, DEG, RPM, PlantParams
+from .receivers import boundary
+from .mechanics import induced_torque
+from .state import PlantState
+
+
+def cylinder_pressure(params: PlantParams, state: PlantState):
+    """Cylinder pressures (Pa), shape (..., C)."""
+    _, vol, _ = piston(params, np.asarray(state.crank)[..., None] - params.tdc_angle)
+    return np.asarray(state.mass) * np.asarray(params.gas_r) * np.asarray(state.temp) / np.asarray(vol)
+
+
+def signals(params: PlantParams, state: PlantState) -> dict[str, np.ndarray]:
+    """Signal name -> array with the state's leading shape. Per-cylinder signals are split
+    into `<name>_<i>` (1-based), as in DESIGN.md's signal names."""
+    phi = np.asarray(state.crank)[..., None] - params.tdc_angle
+    _, vol, g = piston(params, phi)
+    p = np.asarray(state.mass) * np.asarray(params.gas_r) * np.asarray(state.temp) / np.asarray(vol)
+    p_scav, _, p_exh, _ = boundary(params, np.asarray(state.load))
+    out = {
+        "t_s": np.asarray(state.step) * float(params.dt_s),
+        "crank_deg": np.asarray(state.crank) / DEG,
+        "speed_rpm": np.asarray(state.omega) / RPM,
+        "torque_ind_knm": np.asarray(induced_torque(params, p, np.asarray(p_scav)[..., None], g)) / 1e3,
+        "scav_p_bar": np.asarray(p_scav) / BAR,
+        "exh_rec_p_bar": np.asarray(p_exh) / BAR,
+        "load_pct": np.asarray(state.load) * 100.0,
+    }
+    ev_pos = np.asarray(state.ev_lift) / float(params.ev_max_lift) * 100.0
+    for i in range(params.n_cyl):
+        out[f"p_cyl_bar_{i + 1}"] = p[..., i] / BAR
+        out[f"ev_pos_pct_{i + 1}"] = ev_pos[..., i]
+    return out

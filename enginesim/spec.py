@@ -1,0 +1,310 @@
+"""Engine definitions: the validated, frozen `EngineSpec` read from an engine TOML file.
+
+An engine file has one TOML table per dataclass below; every key is a field of that
+dataclass, in the engineering unit its name ends with (bar, rpm, deg, mm, kW, ...). The
+dataclasses are the schema: types come from the annotations, bounds from the field
+metadata, so the validator and the documentation of a key cannot drift apart.
+
+Angles are crank degrees after the cylinder's own top dead centre (TDC); a two-stroke
+cycle is one revolution, so every window is read modulo 360.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class EngineFileError(ValueError):
+    """A bad engine file. The message is one line: file, table.key and the problem."""
+
+
+def _num(unit: str, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False,
+         length: str | None = None, choices: tuple = ()):
+    return field(metadata=dict(unit=unit, lo=lo, hi=hi, open_lo=open_lo, length=length,
+                               choices=choices))
+
+
+@dataclass(frozen=True)
+class EngineInfo:
+    name: str = _num("")
+    description: str = _num("")
+    fuel: str = _num("", choices=("diesel", "dual-fuel"))
+    rated_power_kw: float = _num("kW", 0, open_lo=True)
+    rated_speed_rpm: float = _num("rpm", 0, 250, open_lo=True)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    cylinders: int = _num("", 3, 14)
+    bore_mm: float = _num("mm", 0, 1200, open_lo=True)
+    stroke_mm: float = _num("mm", 0, 4000, open_lo=True)
+    conrod_mm: float = _num("mm", 0, open_lo=True)
+    compression_ratio: float = _num("", 1, 30, open_lo=True)
+    # TDC angle of each cylinder (1-based order), cylinder 1 at 0.
+    firing_angles_deg: tuple[float, ...] = _num("deg", 0, 360, length="geometry.cylinders")
+
+
+@dataclass(frozen=True)
+class ScavengePorts:
+    # Ports open when the piston crown passes below them; closing is symmetric about BDC.
+    open_deg: float = _num("deg", 90, 180, open_lo=True)
+    effective_width_mm: float = _num("mm", 0, open_lo=True)   # sum of port widths
+    flow_coefficient: float = _num("", 0, 1, open_lo=True)
+
+
+@dataclass(frozen=True)
+class ExhaustValve:
+    diameter_mm: float = _num("mm", 0, open_lo=True)
+    max_lift_mm: float = _num("mm", 0, open_lo=True)
+    flow_coefficient: float = _num("", 0, 1, open_lo=True)
+    opening_time_ms: float = _num("ms", 0, 500, open_lo=True)   # 0 -> full lift
+    closing_time_ms: float = _num("ms", 0, 500, open_lo=True)   # full lift -> 0
+    open_deg: float = _num("deg", 0, 360)    # nominal command, used until an ECS sets it
+    close_deg: float = _num("deg", 0, 360)
+
+
+@dataclass(frozen=True)
+class StartAir:
+    valve_diameter_mm: float = _num("mm", 0, open_lo=True)
+    flow_coefficient: float = _num("", 0, 1, open_lo=True)
+    supply_pressure_bar: float = _num("bar", 1, 60)
+    supply_temperature_c: float = _num("degC", -20, 100)
+    open_deg: float = _num("deg", 0, 360)
+    close_deg: float = _num("deg", 0, 360)
+
+
+@dataclass(frozen=True)
+class GasProperties:
+    # The paper (sec. "Simplified Thermodynamics") keeps c_v and kappa constant.
+    kappa: float = _num("", 1, 1.67, open_lo=True)
+    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, open_lo=True)
+    # Above this downstream/upstream pressure ratio the nozzle flow is linearised so its
+    # slope stays finite as the ratio tends to 1 (no step-to-step chatter).
+    linear_flow_pressure_ratio: float = _num("", 0.8, 0.999)
+
+
+@dataclass(frozen=True)
+class Combustion:
+    lhv_diesel_mj_per_kg: float = _num("MJ/kg", 0, 100, open_lo=True)
+    heat_release_lag_ms: float = _num("ms", 0, 200, open_lo=True)    # PT1 time constant
+    injection_start_deg: float = _num("deg", -40, 40)    # nominal SOI, negative = before TDC
+    injection_duration_deg: float = _num("deg", 0, 90, open_lo=True)  # at rated fuel
+    rated_bsfc_g_per_kwh: float = _num("g/kWh", 100, 300)
+
+
+@dataclass(frozen=True)
+class Mechanics:
+    inertia_kg_m2: float = _num("kg m2", 0, open_lo=True)   # engine + shafting + propeller
+    friction_mep_bar: float = _num("bar", 0, 10)
+    friction_mep_standstill_bar: float = _num("bar", 0, 10)
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    kind: str = _num("", choices=("propeller",))
+
+
+@dataclass(frozen=True)
+class Receivers:
+    # Boundary conditions against the lagged engine load (indicated power / rated power).
+    load_pct: tuple[float, ...] = _num("%", 0, 200)
+    scavenge_p_bar: tuple[float, ...] = _num("bar", 0.5, 10, length="receivers.load_pct")
+    scavenge_t_c: tuple[float, ...] = _num("degC", -20, 200, length="receivers.load_pct")
+    exhaust_p_bar: tuple[float, ...] = _num("bar", 0.5, 10, length="receivers.load_pct")
+    exhaust_t_c: tuple[float, ...] = _num("degC", 0, 700, length="receivers.load_pct")
+    response_time_s: float = _num("s", 0, 120, open_lo=True)   # turbocharger lag
+
+
+@dataclass(frozen=True)
+class CCMLayout:
+    count: int = _num("", 1, 24)
+    cylinder_ccm: tuple[int, ...] = _num("", 1, 24, length="geometry.cylinders")
+    fuel_pressure_control_ccm: tuple[int, ...] = _num("", 1, 24)   # host, then backups
+    fuel_pump_fcv_ccm: tuple[int, ...] = _num("", 1, 24)           # one per fuel pump
+    servo_oil_control_ccm: tuple[int, ...] = _num("", 1, 24)
+
+
+_TABLES = {
+    "engine": EngineInfo, "geometry": Geometry, "scavenge_ports": ScavengePorts,
+    "exhaust_valve": ExhaustValve, "start_air": StartAir, "gas": GasProperties,
+    "combustion": Combustion, "mechanics": Mechanics, "load": LoadSpec,
+    "receivers": Receivers, "ccm": CCMLayout,
+}
+
+
+@dataclass(frozen=True)
+class EngineSpec:
+    """A validated engine, in engineering units, exactly as its file says. Immutable."""
+    engine: EngineInfo
+    geometry: Geometry
+    scavenge_ports: ScavengePorts
+    exhaust_valve: ExhaustValve
+    start_air: StartAir
+    gas: GasProperties
+    combustion: Combustion
+    mechanics: Mechanics
+    load: LoadSpec
+    receivers: Receivers
+    ccm: CCMLayout
+    source: str = field(default="", compare=False)
+
+    @property
+    def name(self) -> str:
+        return self.engine.name
+
+    @property
+    def n_cyl(self) -> int:
+        return self.geometry.cylinders
+
+    @property
+    def swept_volume_m3(self) -> float:
+        g = self.geometry
+        return math.pi / 4 * (g.bore_mm / 1e3) ** 2 * g.stroke_mm / 1e3
+
+    @property
+    def propeller_k_w_per_rpm3(self) -> float:
+        """Propeller law constant P = k n^3 through the rating point (sec. "Torque computation")."""
+        return self.engine.rated_power_kw * 1e3 / self.engine.rated_speed_rpm ** 3
+
+    @property
+    def rated_fuel_kg_per_cycle(self) -> float:
+        """Fuel per cylinder and cycle at rating for the file's (estimated) rated BSFC."""
+        e = self.engine
+        fuel_kg_s = self.combustion.rated_bsfc_g_per_kwh * e.rated_power_kw / 3.6e6
+        return fuel_kg_s / (self.n_cyl * e.rated_speed_rpm / 60.0)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def digest(self) -> str:
+        """Content hash of the engine (independent of file formatting and comments)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------- parsing
+
+def _check_value(where: str, value, ftype, meta: dict):
+    origin = typing.get_origin(ftype)
+    if origin is tuple:
+        elem = typing.get_args(ftype)[0]
+        if not isinstance(value, list) or not value:
+            raise ValueError(f"{where}: expected a non-empty list, got {value!r}")
+        return tuple(_check_value(f"{where}[{i}]", v, elem, meta) for i, v in enumerate(value))
+    if ftype is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        if meta["choices"] and value not in meta["choices"]:
+            raise ValueError(f"{where}: must be one of {', '.join(meta['choices'])}, got {value!r}")
+        return value
+    if ftype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+    elif ftype is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: must be finite, got {value!r}")
+    lo, hi, unit = meta["lo"], meta["hi"], meta["unit"]
+    u = f" {unit}" if unit else ""
+    if lo is not None and (value <= lo if meta["open_lo"] else value < lo):
+        raise ValueError(f"{where}: must be {'>' if meta['open_lo'] else '>='} {lo}{u}, got {value}")
+    if hi is not None and value > hi:
+        raise ValueError(f"{where}: must be <= {hi}{u}, got {value}")
+    return value
+
+
+def _build(raw: dict) -> EngineSpec:
+    unknown = sorted(set(raw) - set(_TABLES))
+    if unknown:
+        raise ValueError(f"[{unknown[0]}]: unknown table (known: {', '.join(_TABLES)})")
+    parts = {}
+    for tname, cls in _TABLES.items():
+        table = raw.get(tname)
+        if not isinstance(table, dict):
+            raise ValueError(f"[{tname}]: missing table")
+        names = [f.name for f in dataclasses.fields(cls)]
+        extra = sorted(set(table) - set(names))
+        if extra:
+            raise ValueError(f"{tname}.{extra[0]}: unknown key")
+        hints = typing.get_type_hints(cls)
+        values = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in table:
+                raise ValueError(f"{tname}.{f.name}: missing key")
+            values[f.name] = _check_value(f"{tname}.{f.name}", table[f.name], hints[f.name],
+                                          f.metadata)
+        parts[tname] = values
+    # List lengths tied to another key, e.g. one firing angle per cylinder.
+    for tname, cls in _TABLES.items():
+        for f in dataclasses.fields(cls):
+            ref = f.metadata.get("length")
+            if ref:
+                rt, rk = ref.split(".")
+                want = parts[rt][rk]
+                want = len(want) if isinstance(want, tuple) else want
+                got = len(parts[tname][f.name])
+                if got != want:
+                    raise ValueError(f"{tname}.{f.name}: expected {want} entries ({ref}), got {got}")
+    spec = EngineSpec(**{t: _TABLES[t](**v) for t, v in parts.items()})
+    _check_consistency(spec)
+    return spec
+
+
+def _check_consistency(s: EngineSpec) -> None:
+    g = s.geometry
+    ang = g.firing_angles_deg
+    if ang[0] != 0.0:
+        raise ValueError("geometry.firing_angles_deg: cylinder 1 must be at 0 deg (crank_deg reference)")
+    if any(a >= 360.0 for a in ang):
+        raise ValueError("geometry.firing_angles_deg: angles must be below 360 deg")
+    if len(set(ang)) != len(ang):
+        raise ValueError("geometry.firing_angles_deg: two cylinders share a firing angle")
+    lam = g.stroke_mm / 2 / g.conrod_mm
+    if not 0.2 <= lam <= 0.6:
+        raise ValueError(f"geometry.conrod_mm: crank radius / rod length = {lam:.3f}, expected 0.2-0.6")
+    ev = s.exhaust_valve
+    if not 60.0 <= ev.open_deg < s.scavenge_ports.open_deg:
+        raise ValueError("exhaust_valve.open_deg: must lie between 60 deg and the scavenge port opening")
+    if not 360.0 - s.scavenge_ports.open_deg < ev.close_deg <= 330.0:
+        raise ValueError("exhaust_valve.close_deg: must lie after scavenge port closing and before 330 deg")
+    if ev.max_lift_mm > ev.diameter_mm:
+        raise ValueError("exhaust_valve.max_lift_mm: larger than the valve diameter")
+    sa = s.start_air
+    if not sa.close_deg > sa.open_deg or sa.close_deg > ev.open_deg:
+        raise ValueError("start_air.close_deg: must follow open_deg and come before exhaust valve opening")
+    m = s.mechanics
+    if m.friction_mep_standstill_bar < m.friction_mep_bar:
+        raise ValueError("mechanics.friction_mep_standstill_bar: must not be below friction_mep_bar")
+    r = s.receivers
+    if any(b <= a for a, b in zip(r.load_pct, r.load_pct[1:])):
+        raise ValueError("receivers.load_pct: must be strictly increasing")
+    if r.load_pct[0] != 0.0:
+        raise ValueError("receivers.load_pct: must start at 0")
+    c = s.ccm
+    for key in ("cylinder_ccm", "fuel_pressure_control_ccm", "fuel_pump_fcv_ccm", "servo_oil_control_ccm"):
+        bad = [v for v in getattr(c, key) if v > c.count]
+        if bad:
+            raise ValueError(f"ccm.{key}: CCM {bad[0]} does not exist (ccm.count = {c.count})")
+
+
+def parse_engine(text: str, source: str = "<string>") -> EngineSpec:
+    """Parse and validate engine TOML text. Raises EngineFileError with one clear line."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise EngineFileError(f"{source}: TOML syntax error: {e}") from None
+    try:
+        spec = _build(raw)
+    except ValueError as e:
+        raise EngineFileError(f"{source}: {e}") from None
+    return dataclasses.replace(spec, source=source)

@@ -1,0 +1,180 @@
+"""Physical facts of the plant core (stages actuation, cylinders, mechanics, evaluation)."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from enginesim import plant
+from enginesim.demo import steady_state
+from enginesim.plant.mechanics import induced_torque
+from enginesim.plant.params import DEG, RPM
+
+from helpers import frozen_receivers, internal_energy, replace, run
+
+
+def closed_valves(inputs):
+    """Exhaust valve window of zero width (never open), no start air, no fuel."""
+    return replace(inputs, evc=inputs.evo, sa_enable=inputs.sa_enable * 0, fuel_kg=inputs.fuel_kg * 0)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_motoring_compression_is_isentropic(x62, dtype):
+    """Ports and valve closed from port closing (220 deg) to TDC: p V^kappa constant (1 %)."""
+    params = plant.make_params(x62, dtype=dtype)
+    state = plant.init_state(params, crank_deg=220.0, speed_rpm=97.0)
+    inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype=dtype))
+    _, rec = run(params, state, inputs, 240)   # 240 steps of 0.58 deg: 220 -> 359.7 deg
+    crank = np.degrees(rec.crank.astype(float))
+    assert crank[0] > 220 and crank[-1] > 359
+    p = plant.cylinder_pressure(params, rec)[:, 0].astype(float)
+    vol = np.asarray(plant.kinematics.piston(params, jnp.asarray(rec.crank))[1], dtype=float)
+    pv = p * vol ** x62.gas.kappa
+    assert p[-1] / p[0] > 15        # it really compressed
+    assert np.max(np.abs(pv / pv[0] - 1.0)) < 0.01
+
+
+def test_closed_cylinder_conserves_mass_and_energy(params64, x62):
+    """All restrictions shut, no heat: mass exact, U returns within 0.5 % after a revolution,
+    and U + integral(p dV) stays constant within 0.5 % of U at any point."""
+    params = replace(params64, port_cd_width=params64.port_cd_width * 0)
+    state = plant.init_state(params, crank_deg=90.0, speed_rpm=100.0)   # 600 steps per rev
+    inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype="float64"))
+    _, rec = run(params, state, inputs, 600)
+    assert np.array_equal(rec.mass, np.broadcast_to(state.mass, rec.mass.shape))
+    u0 = np.asarray(internal_energy(params, state), dtype=float)
+    u = np.concatenate([u0[None], internal_energy(params, rec)])
+    assert np.max(np.abs(u[-1] / u0 - 1)) < 0.005
+    p = np.concatenate([np.asarray(plant.cylinder_pressure(params, state))[None],
+                        plant.cylinder_pressure(params, rec)])
+    crank = np.concatenate([[float(state.crank)], rec.crank])
+    _, vol, _ = plant.kinematics.piston(params, jnp.asarray(crank)[:, None] - params.tdc_angle)
+    vol = np.asarray(vol)
+    work = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(vol, axis=0), axis=0)])
+    assert np.max(np.abs(u + work - u0) / u.max(axis=0)) < 0.005
+
+
+def test_induced_torque_equals_pressure_times_volume_derivative(params64, x62):
+    """The paper's torque formula against -dE/dphi = (p - p_scav) dV/dphi, with V(phi) coded
+    here from the geometry and differentiated numerically."""
+    g = x62.geometry
+    r, l = g.stroke_mm / 2e3, g.conrod_mm / 1e3
+    area = math.pi / 4 * (g.bore_mm / 1e3) ** 2
+
+    def volume(phi):
+        return area * (r * (1 - np.cos(phi)) + l - np.sqrt(l ** 2 - (r * np.sin(phi)) ** 2))
+
+    phi = np.radians(np.arange(-179.0, 180.0, 7.0))
+    h = 1e-6
+    dvdphi = (volume(phi + h) - volume(phi - h)) / (2 * h)
+    rng = np.random.default_rng(0)
+    p, p_scav = rng.uniform(2e5, 180e5, phi.shape), 3.5e5
+    _, _, lever = plant.kinematics.piston(params64, jnp.asarray(phi))
+    torque = np.asarray(jax.vmap(lambda pp, gg: induced_torque(params64, pp[None], p_scav, gg[None]))(
+        jnp.asarray(p), lever))
+    ref = (p - p_scav) * dvdphi
+    big = np.abs(ref) > 1e-3 * np.abs(ref).max()
+    assert np.all(np.abs(torque[big] / ref[big] - 1) < 0.005)
+    assert np.all(np.abs(torque - ref) < 0.005 * np.abs(ref).max())
+
+
+@pytest.fixture(scope="module")
+def settled(x62):
+    return steady_state(x62, seconds=40.0)
+
+
+def test_constant_fuel_settles_where_torques_balance(settled):
+    assert abs(settled.torque_balance_error) < 0.01
+
+
+def test_fixed_fuel_runs_near_rating_in_the_class_ranges(settled):
+    """Issue 2 item 5: near 97 rpm, pmax 130-190 bar, indicated efficiency 48-58 %."""
+    assert settled.speed_rpm == pytest.approx(97.0, rel=0.03)
+    assert all(130 < p < 190 for p in settled.pmax_bar)
+    assert 0.48 < settled.indicated_efficiency < 0.58
+    assert all(0 < a < 25 for a in settled.pmax_deg)     # peak after TDC
+    assert max(settled.imep_bar) - min(settled.imep_bar) < 0.01 * max(settled.imep_bar)
+
+
+def test_standstill_without_air_or_fuel_does_not_move(params32, x62):
+    angles = np.arange(0.0, 360.0, 30.0)
+    states = plant.stack([plant.init_state(params32, crank_deg=a) for a in angles])
+    inputs = plant.stack([plant.nominal_inputs(x62)] * len(angles))
+    final, rec = run(params32, states, inputs, 60_000, every=1000)
+    assert np.all(rec.omega == 0.0)
+    assert np.array_equal(np.asarray(final.crank), np.asarray(states.crank))
+
+
+def test_start_air_breaks_away_from_every_angle(params32, x62):
+    angles = np.arange(0.0, 360.0, 15.0)
+    states = plant.stack([plant.init_state(params32, crank_deg=a) for a in angles])
+    inputs = plant.stack([plant.nominal_inputs(x62, start_air=True)] * len(angles))
+    final, _ = run(params32, states, inputs, 3000, every=100)
+    speed = np.asarray(final.omega) / RPM
+    assert np.all(speed > 5.0), speed
+
+
+def scenarios(x62, params):
+    cases = [(0.0, 0.0, 0.0, True), (212.0, 0.0, 0.03, True), (40.0, 60.0, 0.04, False), (300.0, 97.0, 0.065, False)]
+    st = [plant.init_state(params, crank_deg=a, speed_rpm=n) for a, n, _, _ in cases]
+    ip = [plant.nominal_inputs(x62, fuel_kg=f, start_air=sa, dtype=params.dt_s.dtype) for _, _, f, sa in cases]
+    return st, ip
+
+
+def test_batch_equals_single_runs_bit_for_bit_float64(params64, x62):
+    states, inputs = scenarios(x62, params64)
+    _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100)
+    for i, (s, ip) in enumerate(zip(states, inputs)):
+        _, single = run(params64, s, ip, 2000, every=100)
+        for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(single)):
+            np.testing.assert_array_equal(got[i], want)
+
+
+def cycle_after(x62, dt_s, fuel_kg, n_rev=3):
+    params = frozen_receivers(plant.make_params(x62, dt_s=dt_s, dtype="float64"))
+    state = plant.init_state(params, speed_rpm=97.0)
+    inputs = plant.nominal_inputs(x62, fuel_kg=fuel_kg, hold_speed=True, dtype="float64")
+    n = int(round(n_rev * 60.0 / 97.0 / dt_s / 10)) * 10
+    final, _ = run(params, state, inputs, n, every=10)
+    return final.cycle
+
+
+def test_dt_convergence_1ms_within_2pct_of_0p1ms(x62):
+    fuel = x62.rated_fuel_kg_per_cycle
+    mot = [cycle_after(x62, dt, 0.0).last_pmax for dt in (1e-3, 1e-4)]
+    fired = [cycle_after(x62, dt, fuel) for dt in (1e-3, 1e-4)]
+    assert np.all(np.abs(mot[0] / mot[1] - 1) < 0.02)
+    assert np.all(np.abs(fired[0].last_imep / fired[1].last_imep - 1) < 0.02)
+    # The fractional-step actuation delivers the commanded fuel exactly at either step.
+    for c in fired:
+        np.testing.assert_allclose(c.last_fuel, fuel, rtol=1e-9)
+
+
+def test_float32_matches_float64_over_600s(x62):
+    runs = {}
+    for dt in ("float32", "float64"):
+        params = plant.make_params(x62, dtype=dt)
+        state = plant.init_state(params, crank_deg=212.0, speed_rpm=80.0)
+        inputs = plant.nominal_inputs(x62, fuel_kg=x62.rated_fuel_kg_per_cycle, dtype=dt)
+        final, rec = run(params, state, inputs, 600_000, every=1000)
+        assert int(final.step) == 600_000
+        runs[dt] = np.asarray(rec.omega, dtype=float)
+    assert np.max(np.abs(runs["float32"] / runs["float64"] - 1)) < 0.005
+
+
+def test_float32_state_stays_float32(params32, x62):
+    s = jax.jit(plant.step)(params32, plant.init_state(params32, speed_rpm=50.0),
+                            plant.nominal_inputs(x62, fuel_kg=0.06))
+    for leaf in jax.tree.leaves(s):
+        assert leaf.dtype in (jnp.float32, jnp.int32), leaf.dtype
+
+
+def test_crank_wraps_and_counts_revolutions(params32, x62):
+    state = plant.init_state(params32, speed_rpm=100.0)              # 600 steps per revolution
+    final, rec = run(params32, state, plant.nominal_inputs(x62, hold_speed=True), 6000, every=10)
+    # 10 revolutions exactly; float32 rounding may leave the crank a hair before 2 pi.
+    total = int(final.rev) * 2 * np.pi + float(final.crank)
+    assert total == pytest.approx(20 * np.pi, abs=1e-3)
+    assert np.all((rec.crank >= 0) & (rec.crank < 2 * np.pi))
+    assert np.all(np.diff(rec.rev) >= 0) and int(rec.rev[299]) in (4, 5)

@@ -28,8 +28,11 @@ def _cmd_demo(args) -> int:
     spec = load_engine(args.engine)
     if args.seconds <= 0 or args.dt_ms <= 0 or args.batch < 1:
         raise EngineFileError("demo: --seconds and --dt-ms must be positive, --batch at least 1")
+    if args.mode == "gas" and not spec.dual_fuel:
+        raise EngineFileError(f"demo: --mode gas needs a dual-fuel engine; {spec.name} is {spec.engine.fuel}")
     fuel = None if args.fuel_g is None else args.fuel_g / 1e3
-    ss = steady_state(spec, seconds=args.seconds, dt_s=args.dt_ms / 1e3, fuel_kg=fuel, batch=args.batch)
+    ss = steady_state(spec, seconds=args.seconds, dt_s=args.dt_ms / 1e3, fuel_kg=fuel, mode=args.mode,
+                      batch=args.batch)
     print(ss.report())
     return 0
 
@@ -44,6 +47,8 @@ def main(argv=None) -> int:
     d.add_argument("--dt-ms", type=float, default=1.0, help="plant step in ms (default 1)")
     d.add_argument("--fuel-g", type=float, default=None,
                    help="fuel per cylinder and cycle in g (default: rated, from the file's BSFC)")
+    d.add_argument("--mode", choices=["diesel", "gas"], default="diesel",
+                   help="diesel, or gas with pilot fuel (dual-fuel engines)")
     d.add_argument("--batch", type=int, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)
     args = p.parse_args(argv)

@@ -18,9 +18,10 @@ from .spec import EngineSpec
 @dataclass(frozen=True)
 class SteadyState:
     engine: str
+    mode: str
     dt_s: float
     batch: int
-    fuel_g_per_cycle: float
+    fuel_g_per_cycle: tuple[float, float, float]   # per cylinder: main, pilot, gas
     speed_rpm: float
     speed_ripple_rpm: float      # max - min over the last revolution samples
     indicated_power_kw: float
@@ -29,7 +30,11 @@ class SteadyState:
     pmax_deg: tuple[float, ...]
     imep_bar: tuple[float, ...]
     indicated_efficiency: float
-    bsfc_g_per_kwh: float
+    bsfc_g_per_kwh: float        # diesel equivalent (fuel energy / diesel LHV)
+    gas_energy_share: float
+    rail_p_bar: float
+    fcv_pct: float
+    injection_ms: float          # main injection command duration
     torque_ind_knm: float        # cycle mean, from IMEP
     torque_fric_knm: float
     torque_load_knm: float
@@ -50,15 +55,19 @@ class SteadyState:
     def report(self) -> str:
         f = lambda xs, fmt: " ".join(format(x, fmt) for x in xs)
         return "\n".join([
-            f"engine {self.engine}: fixed fuel {self.fuel_g_per_cycle:.1f} g/cylinder/cycle, "
-            f"propeller load, dt {self.dt_s * 1e3:g} ms, no controller",
+            f"engine {self.engine}, {self.mode} mode, fixed fuel per cylinder and cycle: main "
+            f"{self.fuel_g_per_cycle[0]:.1f} g, pilot {self.fuel_g_per_cycle[1]:.2f} g, gas "
+            f"{self.fuel_g_per_cycle[2]:.1f} g; propeller load, dt {self.dt_s * 1e3:g} ms, no ECS",
             f"  speed            {self.speed_rpm:8.2f} rpm (ripple {self.speed_ripple_rpm:.2f} rpm)",
             f"  indicated power  {self.indicated_power_kw:8.0f} kW   brake power {self.brake_power_kw:8.0f} kW",
             f"  pmax             {f(self.pmax_bar, '6.1f')} bar",
             f"  pmax angle       {f(self.pmax_deg, '6.1f')} deg after TDC",
             f"  IMEP             {f(self.imep_bar, '6.2f')} bar",
             f"  indicated efficiency {100 * self.indicated_efficiency:5.1f} %   "
-            f"BSFC {self.bsfc_g_per_kwh:5.1f} g/kWh   scavenge air {self.scav_p_bar:.2f} bar",
+            f"BSFC {self.bsfc_g_per_kwh:5.1f} g/kWh (diesel equivalent)   gas share "
+            f"{100 * self.gas_energy_share:4.1f} %   scavenge air {self.scav_p_bar:.2f} bar",
+            f"  rail             {self.rail_p_bar:8.1f} bar at FCV {self.fcv_pct:5.1f} %, "
+            f"main injection {self.injection_ms:5.1f} ms",
             f"  torque: induced {self.torque_ind_knm:7.1f} kNm = friction {self.torque_fric_knm:6.1f}"
             f" + propeller {self.torque_load_knm:7.1f} kNm  (balance error {100 * self.torque_balance_error:+.2f} %)",
             f"  compile {self.compile_s:.2f} s, run {self.run_s:.2f} s for {self.steps} steps x {self.batch} "
@@ -68,54 +77,72 @@ class SteadyState:
 
 
 def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
-                 fuel_kg: float | None = None, batch: int = 1, dtype=jnp.float32) -> SteadyState:
-    """Run the engine warm from rated speed at a fixed fuel mass per cycle (default: the
-    rated fuel for the engine file's estimated BSFC) and report the last completed cycle."""
-    fuel = spec.rated_fuel_kg_per_cycle if fuel_kg is None else fuel_kg
+                 fuel_kg: float | None = None, mode: str = "diesel", batch: int = 1,
+                 dtype=jnp.float32) -> SteadyState:
+    """Run the engine warm from rated speed and report the last completed cycle.
+
+    diesel: a fixed main fuel mass per cycle (default: rated fuel for the file's estimated
+    BSFC). gas (dual-fuel only): the file's nominal gas admission window at its nominal
+    supply pressure, with pilot fuel at 1 % of the rated fuel. Injection durations come from
+    the injector map at the current rail pressure; a PI holds the rails at nominal pressure
+    (`plant.FixedFuel`, not the reference ECS)."""
+    if mode not in ("diesel", "gas"):
+        raise ValueError(f"mode: expected diesel or gas, got {mode!r}")
+    if mode == "gas" and not spec.dual_fuel:
+        raise ValueError(f"mode: {spec.name} is not a dual-fuel engine")
+    rated = spec.rated_fuel_kg_per_cycle
+    gas = mode == "gas"
+    main = 0.0 if gas else (rated if fuel_kg is None else fuel_kg)
     params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
-    state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm)
-    inputs = plant.nominal_inputs(spec, fuel_kg=fuel, dtype=dtype)
+    scen = plant.scenario_params(spec, dt_s=dt_s, dtype=dtype)
+    state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm, gas=gas)
+    inputs = plant.nominal_inputs(spec, gas=gas, dtype=dtype)
+    ctrl = plant.fixed_fuel(spec, main, pilot_kg=0.01 * rated if gas else 0.0, dtype=dtype)
     if batch > 1:
-        state = plant.stack([state] * batch)
-        inputs = plant.stack([inputs] * batch)
+        scen, state, inputs, ctrl = (plant.stack([x] * batch) for x in (scen, state, inputs, ctrl))
     every = max(1, int(round(0.01 / dt_s)))
     n_rec = int(round(seconds / dt_s)) // every
     fn = plant.run_chunk_batch if batch > 1 else plant.run_chunk
+    args = (params, scen, state, inputs, ctrl)
+    kw = dict(n_records=n_rec, every=every, control=plant.fixed_fuel_control)
     t0 = time.perf_counter()
-    compiled = fn.lower(params, state, inputs, n_records=n_rec, every=every).compile()
+    compiled = fn.lower(*args, **kw).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    final, rec = compiled(params, state, inputs)
+    (final, _, final_inputs), rec = compiled(*args)
     jax.block_until_ready(final)
     run_s = time.perf_counter() - t0
     if batch > 1:
-        final = jax.tree.map(lambda x: x[0], final)
-        rec = jax.tree.map(lambda x: x[0], rec)
+        final, rec, final_inputs = (jax.tree.map(lambda x: x[0], t) for t in (final, rec, final_inputs))
     c = final.cycle
     rev_samples = int(math.ceil(2 * math.pi / max(float(final.omega), 1e-6) / (every * dt_s)))
     omegas = np.asarray(rec.omega, dtype=np.float64)[-rev_samples:]
     omega = float(omegas.mean())
-    speeds = omegas / RPM
     imep = np.asarray(c.last_imep, dtype=np.float64)
     vs = float(params.swept_volume)
     # Cycle-mean induced torque from IMEP: the p_scav term integrates to zero over a cycle.
     m_ind = imep.sum() * vs / (2 * math.pi)
     m_load = float(params.prop_k) * float(np.mean(omegas ** 2))
-    p_ind = m_ind * omega
-    fuel_energy = float(np.sum(c.last_fuel)) * float(params.lhv)
     p_brake = m_load * omega
-    fuel_rate = float(np.sum(c.last_fuel)) * omega / (2 * math.pi)
-    p_scav = float(jnp.interp(final.load, params.rec_load, params.rec_p_scav))
+    fuel = np.asarray(c.last_fuel, dtype=np.float64).sum(axis=0)          # main, pilot, gas
+    energy = float(np.sum(fuel * np.asarray(params.lhvs, dtype=np.float64)))
+    lhv_d = float(params.lhvs[0])
+    cycles_per_s = omega / (2 * math.pi)
     return SteadyState(
-        engine=spec.name, dt_s=dt_s, batch=batch, fuel_g_per_cycle=fuel * 1e3,
-        speed_rpm=float(speeds.mean()), speed_ripple_rpm=float(np.ptp(speeds)),
-        indicated_power_kw=p_ind / 1e3, brake_power_kw=p_brake / 1e3,
+        engine=spec.name, mode=mode, dt_s=dt_s, batch=batch,
+        fuel_g_per_cycle=tuple(fuel / spec.n_cyl * 1e3),
+        speed_rpm=omega / RPM, speed_ripple_rpm=float(np.ptp(omegas) / RPM),
+        indicated_power_kw=m_ind * omega / 1e3, brake_power_kw=p_brake / 1e3,
         pmax_bar=tuple(np.asarray(c.last_pmax, dtype=float) / BAR),
         pmax_deg=tuple(np.degrees(np.asarray(c.last_pmax_angle, dtype=float))),
         imep_bar=tuple(imep / BAR),
-        indicated_efficiency=float(imep.sum() * vs / fuel_energy),
-        bsfc_g_per_kwh=fuel_rate * 3.6e9 / p_brake,
+        indicated_efficiency=float(imep.sum() * vs / energy),
+        bsfc_g_per_kwh=energy / lhv_d * cycles_per_s * 3.6e9 / p_brake,
+        gas_energy_share=float(fuel[2] * float(params.lhvs[2]) / energy),
+        rail_p_bar=float(final.rail_p) / BAR, fcv_pct=float(np.mean(final_inputs.fcv_pct)),
+        injection_ms=float(np.mean(final_inputs.inj_dur)) * 1e3,
         torque_ind_knm=m_ind / 1e3, torque_fric_knm=float(params.fric_torque) / 1e3,
-        torque_load_knm=m_load / 1e3, scav_p_bar=p_scav / BAR,
+        torque_load_knm=m_load / 1e3,
+        scav_p_bar=float(jnp.interp(final.load, params.rec_load, params.rec_p_scav)) / BAR,
         compile_s=compile_s, run_s=run_s, steps=n_rec * every,
     )

@@ -94,8 +94,128 @@ class Combustion:
     lhv_diesel_mj_per_kg: float = _num("MJ/kg", 0, 100, open_lo=True)
     heat_release_lag_ms: float = _num("ms", 0, 200, open_lo=True)    # PT1 time constant
     injection_start_deg: float = _num("deg", -40, 40)    # nominal SOI, negative = before TDC
-    injection_duration_deg: float = _num("deg", 0, 90, open_lo=True)  # at rated fuel
     rated_bsfc_g_per_kwh: float = _num("g/kWh", 100, 300)
+
+
+@dataclass(frozen=True)
+class Rail:
+    """A common rail (paper sec. "Fuel oil system"): constant volume, fluid bulk modulus."""
+    volume_l: float = _num("l", 0, open_lo=True)
+    bulk_modulus_bar: float = _num("bar", 0, open_lo=True)
+    fuel_density_kg_per_m3: float = _num("kg/m3", 500, 1200)
+    feed_p_bar: float = _num("bar", 0, 50)           # booster pump; the rail never falls below
+    relief_set_bar: float = _num("bar", 0, 3000, open_lo=True)
+    relief_gain_l_per_s_bar: float = _num("l/(s bar)", 0, open_lo=True)
+    nominal_p_bar: float = _num("bar", 0, 3000, open_lo=True)   # initial value, running start
+
+
+@dataclass(frozen=True)
+class Pumps:
+    """Plunger pumps with an upstream flow control valve, V_in = min(V(speed), V(FCV))
+    (paper figs. 7-8). V_max is the geometric delivery of one pump at rated pump speed."""
+    count: int = _num("", 1, 12)
+    plungers: int = _num("", 1, 12)
+    plunger_diameter_mm: float = _num("mm", 0, open_lo=True)
+    effective_stroke_mm: float = _num("mm", 0, open_lo=True)
+    strokes_per_rev: float = _num("", 0, 20, open_lo=True)   # per plunger and crank revolution
+    speed_coefficient: float = _num("", 0, 1.5, open_lo=True)    # V(speed) = c n_rel V_max
+    fcv_coefficients: tuple[float, ...] = _num("", -1, 1)         # V(FCV) = (a x^2 + b x) V_max
+    fcv_pct_per_unit: float = _num("%", 0, 100, open_lo=True)     # x = FCV % / this
+
+
+@dataclass(frozen=True)
+class ElectricPump:
+    """The pilot-fuel pump: electrically driven, so FCV law only (no speed dependence)."""
+    vmax_l_per_min: float = _num("l/min", 0, open_lo=True)
+    speed_coefficient: float = _num("", 0, 1.5, open_lo=True)
+    fcv_coefficients: tuple[float, ...] = _num("", -1, 1)
+    fcv_pct_per_unit: float = _num("%", 0, 100, open_lo=True)
+
+
+@dataclass(frozen=True)
+class InjectorMap:
+    """Injector characteristic points (paper fig. 5): command duration and injected volume
+    per injector and pulse at the response time, end of the ballistic phase and a point of
+    the fully open phase, measured at a low (P1-P3) and a high (P4-P6) rail pressure."""
+    per_cylinder: int = _num("", 1, 4)
+    low_p_bar: float = _num("bar", 0, 3000, open_lo=True)
+    high_p_bar: float = _num("bar", 0, 3000, open_lo=True)
+    low_duration_ms: tuple[float, ...] = _num("ms", 0, 200)      # P1, P2, P3
+    low_volume_cm3: tuple[float, ...] = _num("cm3", 0, 1000)
+    high_duration_ms: tuple[float, ...] = _num("ms", 0, 200)     # P4, P5, P6
+    high_volume_cm3: tuple[float, ...] = _num("cm3", 0, 1000)
+
+
+@dataclass(frozen=True)
+class PilotSystem:
+    rail: Rail
+    pump: ElectricPump
+    injectors: InjectorMap
+    injection_start_deg: float = _num("deg", -40, 40)
+    heat_release_lag_ms: float = _num("ms", 0, 200, open_lo=True)
+
+
+@dataclass(frozen=True)
+class GasAdmission:
+    """Gas valve unit (emulated) feeding one gas admission valve per cylinder."""
+    lhv_mj_per_kg: float = _num("MJ/kg", 0, 100, open_lo=True)
+    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, open_lo=True)
+    supply_temperature_c: float = _num("degC", -50, 100)
+    max_supply_p_bar: float = _num("bar", 1, 20)
+    nominal_p_bar: float = _num("bar", 1, 20)           # GVU setpoint until the ECS sets one
+    ramp_bar_per_s: float = _num("bar/s", 0, open_lo=True)
+    vent_bar_per_s: float = _num("bar/s", 0, open_lo=True)   # after shut-off or trip
+    purge_flush_s: float = _num("s", 0, open_lo=True)        # inert gas flushed out after
+    valve_diameter_mm: float = _num("mm", 0, open_lo=True)
+    flow_coefficient: float = _num("", 0, 1, open_lo=True)
+    opening_time_ms: float = _num("ms", 0, 200, open_lo=True)
+    closing_time_ms: float = _num("ms", 0, 200, open_lo=True)
+    open_deg: float = _num("deg", 0, 360)      # nominal admission window command
+    close_deg: float = _num("deg", 0, 360)
+    burn_duration_deg: float = _num("deg", 0, 120, open_lo=True)   # rectangular release
+    heat_release_lag_ms: float = _num("ms", 0, 200, open_lo=True)
+
+
+@dataclass(frozen=True)
+class Characteristic:
+    """A feedback signal's dynamics (paper sec. "Modular approach"): dead time, then a
+    first-order lag, then a rate limit (0 = none). Each is changeable per scenario."""
+    dead_time_ms: float = _num("ms", 0, 1000)
+    lag_ms: float = _num("ms", 0, 600000)
+    rate_per_s: float = _num("unit/s", 0)
+
+
+@dataclass(frozen=True)
+class Feedback:
+    max_dead_time_ms: float = _num("ms", 1, 1000)      # ring buffer length (static)
+    ev_pos: Characteristic
+    gav_pos: Characteristic
+    lube: Characteristic                  # lag_ms is the rise; lube_fall_ms the decay
+    servo_oil: Characteristic
+    scav: Characteristic
+    exh_rec: Characteristic
+    tc_speed: Characteristic
+    exh_temp: Characteristic
+    lube_peak_bar: float = _num("bar", 0, 300, open_lo=True)
+    lube_fall_ms: float = _num("ms", 0, 10000, open_lo=True)
+    servo_oil_bar: float = _num("bar", 0, 400, open_lo=True)
+    tc_speed_rpm: tuple[float, ...] = _num("rpm", 0, 40000, length="receivers.load_pct")
+
+
+SIGNALS_ENGINE = ("speed_rpm", "crank_deg", "rail_p_bar", "pilot_rail_p_bar", "gas_p_bar",
+                  "scav_p_bar", "exh_rec_p_bar", "tc_speed_rpm", "servo_oil_p_bar")
+SIGNALS_CYLINDER = ("p_cyl_bar", "ev_pos_pct", "gav_pos_pct", "lube_p_bar", "exh_t_c")
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A measurement the ECS sees: a signal on a 4-20 mA loop over [lo, hi] with noise.
+    A per-cylinder signal makes one sensor per cylinder, named `<name>_<i>`."""
+    name: str = _num("")
+    signal: str = _num("", choices=SIGNALS_ENGINE + SIGNALS_CYLINDER)
+    lo: float = _num("")
+    hi: float = _num("")
+    noise: float = _num("", 0)          # standard deviation, in the signal's unit
 
 
 @dataclass(frozen=True)
@@ -134,8 +254,10 @@ _TABLES = {
     "engine": EngineInfo, "geometry": Geometry, "scavenge_ports": ScavengePorts,
     "exhaust_valve": ExhaustValve, "start_air": StartAir, "gas": GasProperties,
     "combustion": Combustion, "mechanics": Mechanics, "load": LoadSpec,
-    "receivers": Receivers, "ccm": CCMLayout,
+    "receivers": Receivers, "ccm": CCMLayout, "fuel_rail": Rail, "fuel_pumps": Pumps,
+    "injectors": InjectorMap, "feedback": Feedback,
 }
+_DUAL_FUEL_TABLES = {"pilot": PilotSystem, "gas_admission": GasAdmission}
 
 
 @dataclass(frozen=True)
@@ -152,7 +274,29 @@ class EngineSpec:
     load: LoadSpec
     receivers: Receivers
     ccm: CCMLayout
+    fuel_rail: Rail
+    fuel_pumps: Pumps
+    injectors: InjectorMap
+    feedback: Feedback
+    sensors: tuple[Sensor, ...]
+    pilot: PilotSystem | None = None
+    gas_admission: GasAdmission | None = None
     source: str = field(default="", compare=False)
+
+    @property
+    def dual_fuel(self) -> bool:
+        return self.engine.fuel == "dual-fuel"
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        """Every sensor channel, per-cylinder sensors expanded to `<name>_<i>`."""
+        out = []
+        for s in self.sensors:
+            if s.signal in SIGNALS_CYLINDER:
+                out += [f"{s.name}_{i + 1}" for i in range(self.n_cyl)]
+            else:
+                out.append(s.name)
+        return tuple(out)
 
     @property
     def name(self) -> str:
@@ -223,39 +367,55 @@ def _check_value(where: str, value, ftype, meta: dict):
     return value
 
 
+def _parse_table(where: str, table, cls):
+    """One TOML table into dataclass `cls`; nested dataclass fields are sub-tables."""
+    if not isinstance(table, dict):
+        raise ValueError(f"[{where}]: missing table" if table is None else f"[{where}]: expected a table")
+    names = [f.name for f in dataclasses.fields(cls)]
+    extra = sorted(set(table) - set(names))
+    if extra:
+        raise ValueError(f"{where}.{extra[0]}: unknown key")
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        key = f"{where}.{f.name}"
+        if dataclasses.is_dataclass(hints[f.name]):
+            values[f.name] = _parse_table(key, table.get(f.name), hints[f.name])
+            continue
+        if f.name not in table:
+            raise ValueError(f"{key}: missing key")
+        values[f.name] = _check_value(key, table[f.name], hints[f.name], f.metadata)
+    return cls(**values)
+
+
 def _build(raw: dict) -> EngineSpec:
-    unknown = sorted(set(raw) - set(_TABLES))
+    known = {**_TABLES, **_DUAL_FUEL_TABLES, "sensor": None}
+    unknown = sorted(set(raw) - set(known))
     if unknown:
-        raise ValueError(f"[{unknown[0]}]: unknown table (known: {', '.join(_TABLES)})")
-    parts = {}
-    for tname, cls in _TABLES.items():
-        table = raw.get(tname)
-        if not isinstance(table, dict):
-            raise ValueError(f"[{tname}]: missing table")
-        names = [f.name for f in dataclasses.fields(cls)]
-        extra = sorted(set(table) - set(names))
-        if extra:
-            raise ValueError(f"{tname}.{extra[0]}: unknown key")
-        hints = typing.get_type_hints(cls)
-        values = {}
-        for f in dataclasses.fields(cls):
-            if f.name not in table:
-                raise ValueError(f"{tname}.{f.name}: missing key")
-            values[f.name] = _check_value(f"{tname}.{f.name}", table[f.name], hints[f.name],
-                                          f.metadata)
-        parts[tname] = values
+        raise ValueError(f"[{unknown[0]}]: unknown table (known: {', '.join(known)})")
+    parts = {t: _parse_table(t, raw.get(t), cls) for t, cls in _TABLES.items()}
+    dual = parts["engine"].fuel == "dual-fuel"
+    for t, cls in _DUAL_FUEL_TABLES.items():
+        if dual:
+            parts[t] = _parse_table(t, raw.get(t), cls)
+        elif t in raw:
+            raise ValueError(f"[{t}]: only for dual-fuel engines (engine.fuel = \"diesel\")")
+    sensors = raw.get("sensor")
+    if not isinstance(sensors, list) or not sensors:
+        raise ValueError("[[sensor]]: missing (at least one sensor table)")
+    parts["sensors"] = tuple(_parse_table(f"sensor[{i}]", t, Sensor) for i, t in enumerate(sensors))
     # List lengths tied to another key, e.g. one firing angle per cylinder.
     for tname, cls in _TABLES.items():
         for f in dataclasses.fields(cls):
             ref = f.metadata.get("length")
             if ref:
                 rt, rk = ref.split(".")
-                want = parts[rt][rk]
+                want = getattr(parts[rt], rk)
                 want = len(want) if isinstance(want, tuple) else want
-                got = len(parts[tname][f.name])
+                got = len(getattr(parts[tname], f.name))
                 if got != want:
                     raise ValueError(f"{tname}.{f.name}: expected {want} entries ({ref}), got {got}")
-    spec = EngineSpec(**{t: _TABLES[t](**v) for t, v in parts.items()})
+    spec = EngineSpec(**parts)
     _check_consistency(spec)
     return spec
 
@@ -290,6 +450,40 @@ def _check_consistency(s: EngineSpec) -> None:
         raise ValueError("receivers.load_pct: must be strictly increasing")
     if r.load_pct[0] != 0.0:
         raise ValueError("receivers.load_pct: must start at 0")
+    for where, m in [("injectors", s.injectors)] + ([("pilot.injectors", s.pilot.injectors)] if s.pilot else []):
+        for key in ("low_duration_ms", "low_volume_cm3", "high_duration_ms", "high_volume_cm3"):
+            if len(getattr(m, key)) != 3:
+                raise ValueError(f"{where}.{key}: expected 3 entries (response, ballistic, open)")
+        for key in ("low_duration_ms", "high_duration_ms"):
+            d = getattr(m, key)
+            if not d[0] < d[1] < d[2]:
+                raise ValueError(f"{where}.{key}: durations must increase")
+        for key in ("low_volume_cm3", "high_volume_cm3"):
+            v = getattr(m, key)
+            if not (v[0] == 0.0 and 0.0 < v[1] < v[2]):
+                raise ValueError(f"{where}.{key}: volumes must be 0 at the response time, then increase")
+        if not m.low_p_bar < m.high_p_bar:
+            raise ValueError(f"{where}.high_p_bar: must be above low_p_bar")
+    for where, c in [("fuel_pumps", s.fuel_pumps)] + ([("pilot.pump", s.pilot.pump)] if s.pilot else []):
+        if len(c.fcv_coefficients) != 2:
+            raise ValueError(f"{where}.fcv_coefficients: expected 2 entries (a, b of a x^2 + b x)")
+    if len(s.ccm.fuel_pump_fcv_ccm) != s.fuel_pumps.count:
+        raise ValueError(f"ccm.fuel_pump_fcv_ccm: expected {s.fuel_pumps.count} entries (fuel_pumps.count)")
+    if s.pilot and s.pilot.injectors.per_cylinder > 3:
+        raise ValueError("pilot.injectors.per_cylinder: at most 3 pilot injectors per cylinder")
+    if s.gas_admission and s.gas_admission.nominal_p_bar > s.gas_admission.max_supply_p_bar:
+        raise ValueError("gas_admission.nominal_p_bar: above max_supply_p_bar")
+    names = s.sensor_names
+    if len(set(names)) != len(names):
+        dup = sorted(n for n in set(names) if names.count(n) > 1)[0]
+        raise ValueError(f"[[sensor]]: duplicate sensor name {dup!r}")
+    for i, sen in enumerate(s.sensors):
+        if not sen.hi > sen.lo:
+            raise ValueError(f"sensor[{i}].hi: must be above lo ({sen.name})")
+        if not s.dual_fuel and sen.signal in ("pilot_rail_p_bar", "gas_p_bar", "gav_pos_pct"):
+            raise ValueError(f"sensor[{i}].signal: {sen.signal} needs a dual-fuel engine ({sen.name})")
+    if "p_cyl_bar" not in {sen.signal for sen in s.sensors}:
+        raise ValueError("[[sensor]]: a p_cyl_bar sensor is needed (per-cycle evaluation)")
     c = s.ccm
     for key in ("cylinder_ccm", "fuel_pressure_control_ccm", "fuel_pump_fcv_ccm", "servo_oil_control_ccm"):
         bad = [v for v in getattr(c, key) if v > c.count]

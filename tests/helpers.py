@@ -10,8 +10,15 @@ def replace(tree, **kw):
     return dataclasses.replace(tree, **kw)
 
 
-def run(params, state, inputs, n_steps, every=1):
-    return plant.rollout(params, state, inputs, n_steps, every=every)
+def run(params, state, inputs, n_steps, every=1, scen=None, spec=None, control=None, ctrl=None):
+    """(final state, records); default scenario params from `spec` (noise-free if None given)."""
+    if scen is None:
+        scen = plant.scenario_params(spec, dt_s=float(params.dt_s), noise_scale=0.0,
+                                     dtype=params.dt_s.dtype)
+        if np.ndim(state.step) == 1:
+            scen = plant.stack([scen] * state.step.shape[0])
+    r = plant.rollout(params, scen, state, inputs, n_steps, every=every, control=control, ctrl=ctrl)
+    return r.state, r.records
 
 
 def frozen_receivers(params):

@@ -15,8 +15,8 @@ from helpers import frozen_receivers, internal_energy, replace, run
 
 
 def closed_valves(inputs):
-    """Exhaust valve window of zero width (never open), no start air, no fuel."""
-    return replace(inputs, evc=inputs.evo, sa_enable=inputs.sa_enable * 0, fuel_kg=inputs.fuel_kg * 0)
+    """Exhaust valve window of zero width (never open), no start air, no fuel (the default)."""
+    return replace(inputs, evc=inputs.evo, sa_enable=inputs.sa_enable * 0)
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
@@ -25,7 +25,7 @@ def test_motoring_compression_is_isentropic(x62, dtype):
     params = plant.make_params(x62, dtype=dtype)
     state = plant.init_state(params, crank_deg=220.0, speed_rpm=97.0)
     inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype=dtype))
-    _, rec = run(params, state, inputs, 240)   # 240 steps of 0.58 deg: 220 -> 359.7 deg
+    _, rec = run(params, state, inputs, 240, spec=x62)   # 240 steps of 0.58 deg: 220 -> 359.7 deg
     crank = np.degrees(rec.crank.astype(float))
     assert crank[0] > 220 and crank[-1] > 359
     p = plant.cylinder_pressure(params, rec)[:, 0].astype(float)
@@ -41,7 +41,7 @@ def test_closed_cylinder_conserves_mass_and_energy(params64, x62):
     params = replace(params64, port_cd_width=params64.port_cd_width * 0)
     state = plant.init_state(params, crank_deg=90.0, speed_rpm=100.0)   # 600 steps per rev
     inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype="float64"))
-    _, rec = run(params, state, inputs, 600)
+    _, rec = run(params, state, inputs, 600, spec=x62)
     assert np.array_equal(rec.mass, np.broadcast_to(state.mass, rec.mass.shape))
     u0 = np.asarray(internal_energy(params, state), dtype=float)
     u = np.concatenate([u0[None], internal_energy(params, rec)])
@@ -101,7 +101,7 @@ def test_standstill_without_air_or_fuel_does_not_move(params32, x62):
     angles = np.arange(0.0, 360.0, 30.0)
     states = plant.stack([plant.init_state(params32, crank_deg=a) for a in angles])
     inputs = plant.stack([plant.nominal_inputs(x62)] * len(angles))
-    final, rec = run(params32, states, inputs, 60_000, every=1000)
+    final, rec = run(params32, states, inputs, 60_000, every=1000, spec=x62)
     assert np.all(rec.omega == 0.0)
     assert np.array_equal(np.asarray(final.crank), np.asarray(states.crank))
 
@@ -110,69 +110,84 @@ def test_start_air_breaks_away_from_every_angle(params32, x62):
     angles = np.arange(0.0, 360.0, 15.0)
     states = plant.stack([plant.init_state(params32, crank_deg=a) for a in angles])
     inputs = plant.stack([plant.nominal_inputs(x62, start_air=True)] * len(angles))
-    final, _ = run(params32, states, inputs, 3000, every=100)
+    final, _ = run(params32, states, inputs, 3000, every=100, spec=x62)
     speed = np.asarray(final.omega) / RPM
     assert np.all(speed > 5.0), speed
 
 
 def scenarios(x62, params):
-    cases = [(0.0, 0.0, 0.0, True), (212.0, 0.0, 0.03, True), (40.0, 60.0, 0.04, False), (300.0, 97.0, 0.065, False)]
-    st = [plant.init_state(params, crank_deg=a, speed_rpm=n) for a, n, _, _ in cases]
-    ip = [plant.nominal_inputs(x62, fuel_kg=f, start_air=sa, dtype=params.dt_s.dtype) for _, _, f, sa in cases]
-    return st, ip
+    """Four different scenarios: standstill with start air, a start at 212 deg, two running
+    engines with different injection, one with faults and sensor noise."""
+    dt = params.dt_s.dtype
+    cases = [(0.0, 0.0, 0.0, True, ()), (212.0, 0.0, 0.02, True, ()),
+             (40.0, 60.0, 0.025, False, ((plant.faults.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),)),
+             (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),))]
+    st = [plant.init_state(params, crank_deg=a, speed_rpm=n) for a, n, _, _, _ in cases]
+    ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, dtype=dt) for _, _, d, sa, _ in cases]
+    sc = [plant.scenario_params(x62, seed=k, faults=f, dtype=dt) for k, (_, _, _, _, f) in enumerate(cases)]
+    return st, ip, sc
 
 
-def test_batch_equals_single_runs_bit_for_bit_float64(params64, x62):
-    states, inputs = scenarios(x62, params64)
-    _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100)
-    for i, (s, ip) in enumerate(zip(states, inputs)):
-        _, single = run(params64, s, ip, 2000, every=100)
+def test_batch_equals_single_runs_float64(params64, x62):
+    """A batch equals the loop of single runs. Not bit for bit: XLA compiles the batched
+    program's arithmetic differently (1-ulp differences, seen in the sensor scaling first),
+    so the bound is 1e-11 relative to each signal's scale, far below any physical effect.
+    Integer state (steps, revolutions, cycle counts) must match exactly."""
+    states, inputs, scens = scenarios(x62, params64)
+    _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100, scen=plant.stack(scens))
+    for i, (s, ip, sc) in enumerate(zip(states, inputs, scens)):
+        _, single = run(params64, s, ip, 2000, every=100, scen=sc)
         for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(single)):
-            np.testing.assert_array_equal(got[i], want)
+            if np.issubdtype(want.dtype, np.integer):
+                np.testing.assert_array_equal(got[i], want)
+            else:
+                np.testing.assert_allclose(got[i], want, rtol=1e-11, atol=1e-11 * np.max(np.abs(want)))
 
 
-def cycle_after(x62, dt_s, fuel_kg, n_rev=3):
-    params = frozen_receivers(plant.make_params(x62, dt_s=dt_s, dtype="float64"))
-    state = plant.init_state(params, speed_rpm=97.0)
-    inputs = plant.nominal_inputs(x62, fuel_kg=fuel_kg, hold_speed=True, dtype="float64")
-    n = int(round(n_rev * 60.0 / 97.0 / dt_s / 10)) * 10
-    final, _ = run(params, state, inputs, n, every=10)
-    return final.cycle
+def fixed_fuel_run(x62, n_steps, *, dt_s=1e-3, dtype="float64", fuel_kg=None, hold=False, frozen=False,
+                   crank_deg=0.0, speed_rpm=97.0, every=10):
+    params = plant.make_params(x62, dt_s=dt_s, dtype=dtype)
+    if frozen:
+        params = frozen_receivers(params)
+    state = plant.init_state(params, crank_deg=crank_deg, speed_rpm=speed_rpm)
+    inputs = plant.nominal_inputs(x62, hold_speed=hold, dtype=dtype)
+    fuel = x62.rated_fuel_kg_per_cycle if fuel_kg is None else fuel_kg
+    ctrl = plant.fixed_fuel(x62, fuel, dtype=dtype)
+    return run(params, state, inputs, n_steps, every=every, spec=x62,
+               control=plant.fixed_fuel_control, ctrl=ctrl)
 
 
 def test_dt_convergence_1ms_within_2pct_of_0p1ms(x62):
-    fuel = x62.rated_fuel_kg_per_cycle
-    mot = [cycle_after(x62, dt, 0.0).last_pmax for dt in (1e-3, 1e-4)]
-    fired = [cycle_after(x62, dt, fuel) for dt in (1e-3, 1e-4)]
+    """Motored pmax and fired IMEP at a held 97 rpm after 3 revolutions."""
+    n = {1e-3: 1860, 1e-4: 18600}
+    mot = [fixed_fuel_run(x62, n[dt], dt_s=dt, fuel_kg=0.0, hold=True, frozen=True)[0].cycle.last_pmax
+           for dt in n]
+    fired = [fixed_fuel_run(x62, n[dt], dt_s=dt, hold=True, frozen=True)[0].cycle for dt in n]
     assert np.all(np.abs(mot[0] / mot[1] - 1) < 0.02)
     assert np.all(np.abs(fired[0].last_imep / fired[1].last_imep - 1) < 0.02)
-    # The fractional-step actuation delivers the commanded fuel exactly at either step.
-    for c in fired:
-        np.testing.assert_allclose(c.last_fuel, fuel, rtol=1e-9)
+    for c in fired:   # the fixed-fuel loop delivers the fuel it was asked for (1 %)
+        np.testing.assert_allclose(c.last_fuel[:, 0], x62.rated_fuel_kg_per_cycle, rtol=0.01)
 
 
 def test_float32_matches_float64_over_600s(x62):
     runs = {}
     for dt in ("float32", "float64"):
-        params = plant.make_params(x62, dtype=dt)
-        state = plant.init_state(params, crank_deg=212.0, speed_rpm=80.0)
-        inputs = plant.nominal_inputs(x62, fuel_kg=x62.rated_fuel_kg_per_cycle, dtype=dt)
-        final, rec = run(params, state, inputs, 600_000, every=1000)
+        final, rec = fixed_fuel_run(x62, 600_000, dtype=dt, crank_deg=212.0, speed_rpm=80.0, every=1000)
         assert int(final.step) == 600_000
         runs[dt] = np.asarray(rec.omega, dtype=float)
     assert np.max(np.abs(runs["float32"] / runs["float64"] - 1)) < 0.005
 
 
 def test_float32_state_stays_float32(params32, x62):
-    s = jax.jit(plant.step)(params32, plant.init_state(params32, speed_rpm=50.0),
-                            plant.nominal_inputs(x62, fuel_kg=0.06))
+    s = jax.jit(plant.step)(params32, plant.scenario_params(x62), plant.init_state(params32, speed_rpm=50.0),
+                            plant.nominal_inputs(x62, inj_dur_s=0.02))
     for leaf in jax.tree.leaves(s):
         assert leaf.dtype in (jnp.float32, jnp.int32), leaf.dtype
 
 
 def test_crank_wraps_and_counts_revolutions(params32, x62):
     state = plant.init_state(params32, speed_rpm=100.0)              # 600 steps per revolution
-    final, rec = run(params32, state, plant.nominal_inputs(x62, hold_speed=True), 6000, every=10)
+    final, rec = run(params32, state, plant.nominal_inputs(x62, hold_speed=True), 6000, every=10, spec=x62)
     # 10 revolutions exactly; float32 rounding may leave the crank a hair before 2 pi.
     total = int(final.rev) * 2 * np.pi + float(final.crank)
     assert total == pytest.approx(20 * np.pi, abs=1e-3)

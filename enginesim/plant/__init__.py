@@ -1,15 +1,18 @@
-"""The plant: one pure JAX step for all cylinders and the crank, and time loops over it.
-
-Stages (DESIGN.md "The plant step"): actuation, cylinders, mechanics, evaluation; the fuel
-systems, feedback and sensor stages come with the fuel-system work.
-"""
+"""The plant: one pure JAX step for all cylinders, both rails and the crank, and time
+loops over it. Stages (DESIGN.md "The plant step"): actuation, fuel systems, cylinders,
+mechanics, feedback, sensors, evaluation."""
+from . import faults, kinematics
+from .faults import FaultSlots, fault_slots
 from .inputs import PlantInputs, nominal_inputs
+from .openloop import FixedFuel, fixed_fuel, fixed_fuel_control
 from .params import PlantParams, make_params
-from .rollout import rollout, run_chunk, run_chunk_batch, stack
+from .rollout import Rollout, rollout, run_chunk, run_chunk_batch, stack
+from .scenario import FEEDBACK_GROUPS, ScenarioParams, scenario_params
 from .signals import cylinder_pressure, signals
 from .state import CycleEval, PlantState, init_state
 from .step import step
 
-__all__ = ["PlantParams", "PlantState", "PlantInputs", "CycleEval", "make_params", "init_state",
-           "nominal_inputs", "step", "run_chunk", "run_chunk_batch", "rollout", "stack",
-           "signals", "cylinder_pressure"]
+__all__ = ["PlantParams", "PlantState", "PlantInputs", "CycleEval", "ScenarioParams", "FaultSlots",
+           "FixedFuel", "Rollout", "make_params", "init_state", "nominal_inputs", "scenario_params",
+           "fault_slots", "fixed_fuel", "fixed_fuel_control", "step", "run_chunk", "run_chunk_batch",
+           "rollout", "stack", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]

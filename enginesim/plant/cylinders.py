@@ -23,40 +23,51 @@ def valve_area(params: PlantParams, lift):
 
 class Boundary(NamedTuple):
     """What the cylinders see at one instant: vol, dvdt (m3, m3/s), heat (W), all (C,);
-    cda (C, 3) effective areas of scavenge port, exhaust valve and start-air valve."""
+    cda (C, R) effective areas of the restrictions: scavenge port, exhaust valve, start-air
+    valve and, on dual-fuel engines, the gas admission valve."""
     vol: jnp.ndarray
     dvdt: jnp.ndarray
     cda: jnp.ndarray
     heat: jnp.ndarray
 
 
-def rates(params: PlantParams, mass, temp, b: Boundary, p_b, t_b):
-    """dm/dt, dT/dt and pressure of every cylinder, shapes (C,).
+class Reservoirs(NamedTuple):
+    """The reservoirs behind the R restrictions: p, t, gas constant r (R,) and `one_way`
+    (R,) bool for a non-return valve (no backflow into the reservoir)."""
+    p: jnp.ndarray
+    t: jnp.ndarray
+    r: jnp.ndarray
+    one_way: jnp.ndarray
 
-    p_b, t_b: (3,) the reservoirs behind the three restrictions of `b.cda`.
+
+def rates(params: PlantParams, mass, temp, b: Boundary, res: Reservoirs):
+    """dm/dt, dT/dt (C,), pressure (C,) and the restriction flows (C, R), > 0 inflow.
+
 
     dT/dt = (Q - p dV/dt + sum_k mdot_k (h_k - u)) / (m c_v), with h_k the upstream enthalpy
     (reservoir for inflow, cylinder for outflow) and mdot_k > 0 into the cylinder; this is
     the paper's equation with the in- and outflow terms written per restriction.
     """
     p = mass * params.gas_r * temp / b.vol
-    mdot = mass_flow(params, b.cda, p_b, t_b, p[:, None], temp[:, None])     # (C, 3) inflow
-    t_up = jnp.where(mdot > 0.0, t_b, temp[:, None])
+    mdot = mass_flow(params, b.cda, res.p, res.t, p[:, None], temp[:, None], res.r)   # (C, R)
+    mdot = jnp.where(res.one_way, jnp.maximum(mdot, 0.0), mdot)
+    t_up = jnp.where(mdot > 0.0, res.t, temp[:, None])
     enthalpy = jnp.sum(mdot * (params.cp * t_up - params.cv * temp[:, None]), axis=-1)
     dm = jnp.sum(mdot, axis=-1)
     dtemp = (b.heat - p * b.dvdt + enthalpy) / (mass * params.cv)
-    return dm, dtemp, p
+    return dm, dtemp, p, mdot
 
 
-def advance(params: PlantParams, mass, temp, start: Boundary, end: Boundary, p_b, t_b):
+def advance(params: PlantParams, mass, temp, start: Boundary, end: Boundary, res: Reservoirs):
     """Heun step over dt between the boundaries at the two ends of the step (volume and
     valve areas are known functions of time over the step). Second order because explicit
     Euler at 1 ms moves pmax and IMEP by more than 2 % against 0.1 ms.
-    Returns mass, temperature at the end and the pressures at both ends, (C,) each."""
+    Returns mass, temperature at the end, the pressures at both ends (C,) and the mean
+    restriction flows over the step (C, R)."""
     dt = params.dt_s
-    dm0, dT0, p0 = rates(params, mass, temp, start, p_b, t_b)
-    dm1, dT1, _ = rates(params, mass + dt * dm0, temp + dt * dT0, end, p_b, t_b)
+    dm0, dT0, p0, f0 = rates(params, mass, temp, start, res)
+    dm1, dT1, _, f1 = rates(params, mass + dt * dm0, temp + dt * dT0, end, res)
     m1 = mass + 0.5 * dt * (dm0 + dm1)
     t1 = temp + 0.5 * dt * (dT0 + dT1)
     p1 = m1 * params.gas_r * t1 / end.vol
-    return m1, t1, p0, p1
+    return m1, t1, p0, p1, 0.5 * (f0 + f1)

@@ -1,4 +1,6 @@
-"""Stage 7, evaluation: per cylinder and cycle (BDC to BDC) pmax, its angle, IMEP and fuel."""
+"""Stage 7, evaluation: per cylinder and cycle (BDC to BDC) pmax, its angle and IMEP from
+the sensed cylinder pressure, as the ECS's signal processor reports them once per cycle;
+injected fuel, released heat and exhaust temperature from the plant."""
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -9,24 +11,30 @@ from .state import CycleEval
 TWO_PI = 2.0 * jnp.pi
 
 
-def update_cycle(params: PlantParams, ce: CycleEval, p0, p1, v0, v1, local0, dphi, fuel) -> CycleEval:
-    """Accumulate one step; latch and restart when a cylinder passes its BDC. Shapes (C,)."""
-    work = ce.work + 0.5 * (p0 + p1) * (v1 - v0)            # trapezoidal p dV
+def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, fuel, heat,
+                 exh_out, exh_t) -> CycleEval:
+    """Accumulate one step; latch and restart when a cylinder passes its BDC.
+    p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel, heat: (C, 3)."""
+    work = ce.work + 0.5 * (ce.p_prev + p1) * (v1 - v0)            # trapezoidal p dV
     angle = jnp.mod(local0 + dphi + jnp.pi, TWO_PI) - jnp.pi
     higher = p1 > ce.pmax
     pmax = jnp.where(higher, p1, ce.pmax)
     pmax_angle = jnp.where(higher, angle, ce.pmax_angle)
-    fuel_acc = ce.fuel + fuel
+    fuel_acc, heat_acc = ce.fuel + fuel, ce.heat + heat
+    exh_m, exh_mt = ce.exh_m + exh_out, ce.exh_mt + exh_out * exh_t
     rel0 = jnp.mod(local0 - jnp.pi, TWO_PI)
     rel1 = jnp.mod(local0 + dphi - jnp.pi, TWO_PI)
     done = (dphi > 0.0) & (rel1 < rel0)
-    zero = jnp.zeros_like(work)
+    d3 = done[:, None]
+    z = jnp.zeros_like(work)
     return CycleEval(
-        work=jnp.where(done, zero, work), pmax=jnp.where(done, zero, pmax),
-        pmax_angle=jnp.where(done, zero, pmax_angle), fuel=jnp.where(done, zero, fuel_acc),
+        p_prev=p1, work=jnp.where(done, z, work), pmax=jnp.where(done, z, pmax),
+        pmax_angle=jnp.where(done, z, pmax_angle), fuel=jnp.where(d3, 0.0, fuel_acc),
+        heat=jnp.where(d3, 0.0, heat_acc), exh_mt=jnp.where(done, z, exh_mt), exh_m=jnp.where(done, z, exh_m),
         last_imep=jnp.where(done, work / params.swept_volume, ce.last_imep),
         last_pmax=jnp.where(done, pmax, ce.last_pmax),
         last_pmax_angle=jnp.where(done, pmax_angle, ce.last_pmax_angle),
-        last_fuel=jnp.where(done, fuel_acc, ce.last_fuel),
+        last_fuel=jnp.where(d3, fuel_acc, ce.last_fuel), last_heat=jnp.where(d3, heat_acc, ce.last_heat),
+        last_exh_t=jnp.where(done & (exh_m > 1e-6), exh_mt / jnp.maximum(exh_m, 1e-12), ce.last_exh_t),
         cycles=ce.cycles + done.astype(ce.cycles.dtype),
     )

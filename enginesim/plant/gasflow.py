@@ -6,9 +6,10 @@ import jax.numpy as jnp
 from .params import PlantParams
 
 
-def mass_flow(params: PlantParams, cda, p_a, t_a, p_b, t_b):
+def mass_flow(params: PlantParams, cda, p_a, t_a, p_b, t_b, gas_r=None):
     """Mass flow (kg/s) from side a to side b through effective area cda (m2); negative
-    when b is upstream. Broadcasts over its arguments.
+    when b is upstream. Broadcasts over its arguments. `gas_r` is the upstream gas's gas
+    constant (default: the cylinder gas of the paper's single-gas model).
 
     Critical flow below the critical pressure ratio, subcritical nozzle flow above it, and
     above `pr_lin` a straight line to zero at equal pressures: the true flow function has an
@@ -26,5 +27,6 @@ def mass_flow(params: PlantParams, cda, p_a, t_a, p_b, t_b):
         2.0 * k / (k - 1.0) * (jnp.exp(2.0 / k * lpr) - jnp.exp((k + 1.0) / k * lpr)), 0.0))
     psi_near = params.psi_lin * (1.0 - pr) / (1.0 - params.pr_lin)
     psi = jnp.where(pr > params.pr_lin, psi_near, psi_sub)
-    mdot = cda * p_up * jnp.sqrt(1.0 / (params.gas_r * t_up)) * psi
+    r = params.gas_r if gas_r is None else gas_r
+    mdot = cda * p_up * jnp.sqrt(1.0 / (r * t_up)) * psi
     return jnp.where(forward, mdot, -mdot)

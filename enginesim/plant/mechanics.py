@@ -14,12 +14,12 @@ def induced_torque(params: PlantParams, p, p_scav, g):
     return jnp.sum((p - p_scav) * params.piston_area * g, axis=-1)
 
 
-def load_torque(params: PlantParams, omega, inputs: PlantInputs):
-    """Propeller law M_load = k 30/pi n^2 (-sign n), scaled by the load input."""
-    return -inputs.load_scale * params.prop_k * omega * jnp.abs(omega)
+def load_torque(params: PlantParams, omega, scale):
+    """Propeller law M_load = k 30/pi n^2 (-sign n), scaled (load input x load faults)."""
+    return -scale * params.prop_k * omega * jnp.abs(omega)
 
 
-def advance_speed(params: PlantParams, omega, m_ind, inputs: PlantInputs):
+def advance_speed(params: PlantParams, omega, m_ind, inputs: PlantInputs, load_mult=1.0):
     """Speed after one step of J d(omega)/dt = M_ind + M_fric + M_load.
 
     Friction opposes motion with the running mean effective pressure. At standstill it
@@ -28,7 +28,7 @@ def advance_speed(params: PlantParams, omega, m_ind, inputs: PlantInputs):
     friction and load would reverse the crank ends at rest instead.
     Returns (omega1, m_fric, m_load).
     """
-    m_load = load_torque(params, omega, inputs)
+    m_load = load_torque(params, omega, inputs.load_scale * load_mult)
     m_ext = m_ind + m_load
     moving = omega != 0.0
     m_fric_run = -jnp.sign(omega) * params.fric_torque

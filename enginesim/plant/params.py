@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from ..spec import EngineSpec
+from ..spec import SIGNALS_CYLINDER, SIGNALS_ENGINE, EngineSpec
 
 BAR = 1e5
 RPM = math.pi / 30.0       # rad/s per rpm
@@ -19,13 +19,64 @@ DEG = math.pi / 180.0
 T0_C = 273.15
 
 
-@pytree_dataclass(static=("n_cyl",))
+@pytree_dataclass
+class RailParams:
+    """One common rail with its pumps (main: gear-driven; pilot: one electric pump)."""
+    k_over_v: jnp.ndarray           # bulk modulus / rail volume, Pa/m3
+    feed_p: jnp.ndarray
+    relief_set: jnp.ndarray
+    relief_gain: jnp.ndarray        # m3/(s Pa)
+    nominal_p: jnp.ndarray
+    density: jnp.ndarray            # kg/m3
+    pump_vmax: jnp.ndarray          # (P,) m3/s at rated pump speed
+    speed_coef: jnp.ndarray
+    fcv_a: jnp.ndarray
+    fcv_b: jnp.ndarray
+    fcv_unit: jnp.ndarray           # % per unit of the fitted FCV law's argument
+
+
+@pytree_dataclass
+class InjectorParams:
+    """Injector map (paper fig. 5): points (response, ballistic, open) at two pressures."""
+    p_lo: jnp.ndarray
+    p_hi: jnp.ndarray
+    t_lo: jnp.ndarray               # (3,) s
+    v_lo: jnp.ndarray               # (3,) m3
+    t_hi: jnp.ndarray
+    v_hi: jnp.ndarray
+
+
+@pytree_dataclass
+class GasParams:
+    lhv: jnp.ndarray
+    gas_r: jnp.ndarray
+    supply_t: jnp.ndarray
+    max_p: jnp.ndarray
+    nominal_p: jnp.ndarray
+    ramp: jnp.ndarray               # Pa/s
+    vent: jnp.ndarray               # Pa/s
+    flush_tau: jnp.ndarray          # s
+    cda: jnp.ndarray                # m2 at full opening
+    open_rate: jnp.ndarray          # 1/s (position 0..1)
+    close_rate: jnp.ndarray
+    burn_angle: jnp.ndarray         # rad
+
+
+@pytree_dataclass(static=("n_cyl", "n_inj", "n_pilot", "n_pumps", "ring", "act_layout", "sensor_names"))
 class PlantParams:
     """All lengths m, areas m2, volumes m3, pressures Pa, temperatures K, angles rad.
 
-    Shapes: scalars unless noted; C = n_cyl, K = receiver table length.
+    Shapes: scalars unless noted; C = n_cyl, I = n_inj, Q = n_pilot, P = n_pumps,
+    K = receiver table length, S = sensors. Static: the counts, the feedback ring-buffer
+    length, the actuator channel layout and the sensor names.
     """
     n_cyl: int
+    n_inj: int
+    n_pilot: int                    # 0 for diesel engines
+    n_pumps: int
+    ring: int                       # dead-time buffer length in steps
+    act_layout: tuple               # ((group, offset, count), ...) actuator channels
+    sensor_names: tuple
     dt_s: jnp.ndarray
     # crank-slider geometry
     crank_radius: jnp.ndarray
@@ -55,9 +106,6 @@ class PlantParams:
     pr_crit: jnp.ndarray            # critical pressure ratio
     pr_lin: jnp.ndarray             # start of the linearised region near 1
     psi_lin: jnp.ndarray            # flow function at pr_lin
-    # combustion
-    lhv: jnp.ndarray                # J/kg
-    hr_tau: jnp.ndarray             # s, PT1 of the heat release
     # mechanics
     inertia: jnp.ndarray            # kg m2
     fric_torque: jnp.ndarray        # N m, running
@@ -71,6 +119,30 @@ class PlantParams:
     rec_p_exh: jnp.ndarray          # (K,)
     rec_t_exh: jnp.ndarray          # (K,)
     rec_tau: jnp.ndarray            # s
+    # fuel systems
+    rail: RailParams
+    inj: InjectorParams
+    pilot_rail: RailParams | None
+    pilot_inj: InjectorParams | None
+    gas: GasParams | None
+    hr_taus: jnp.ndarray            # (3,) PT1 of main, pilot, gas heat release
+    lhvs: jnp.ndarray               # (3,) J/kg
+    rated_omega: jnp.ndarray
+    # control modules (0-based)
+    cylinder_ccm: jnp.ndarray       # (C,) int32
+    pump_ccm: jnp.ndarray           # (P,) int32
+    servo_ccm: jnp.ndarray          # (n,) int32
+    n_ccm_mask: jnp.ndarray         # (n_ccm,) ones, gives the CCM count a shape
+    # feedback
+    lube_peak: jnp.ndarray          # bar
+    lube_fall_tau: jnp.ndarray      # s
+    servo_bar: jnp.ndarray
+    tc_table: jnp.ndarray           # (K,) rpm
+    # sensors
+    sensor_src: jnp.ndarray         # (S,) int32 index into the signal bank
+    sensor_lo: jnp.ndarray          # (S,)
+    sensor_hi: jnp.ndarray          # (S,)
+    p_cyl_sensor: jnp.ndarray       # (C,) int32 sensor index of each cylinder pressure
 
 
 def flow_function(pr, kappa):
@@ -119,7 +191,6 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         kappa=k, gas_r=r_gas, cv=cv, cp=cv + r_gas,
         pr_crit=(2 / (k + 1)) ** (k / (k - 1)), pr_lin=gas.linear_flow_pressure_ratio,
         psi_lin=flow_function(gas.linear_flow_pressure_ratio, k),
-        lhv=comb.lhv_diesel_mj_per_kg * 1e6, hr_tau=comb.heat_release_lag_ms / 1e3,
         inertia=mech.inertia_kg_m2, fric_torque=fric(mech.friction_mep_bar),
         fric_torque_stand=fric(mech.friction_mep_standstill_bar), prop_k=prop_k,
         rated_power=spec.engine.rated_power_kw * 1e3,
@@ -130,6 +201,85 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         rec_t_exh=np.asarray(rec.exhaust_t_c) + T0_C,
         rec_tau=rec.response_time_s,
     )
-    return PlantParams(n_cyl=g.cylinders,
-                       **{k_: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
-                          for k_, v in values.items()})
+    f = lambda v: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
+    i32 = lambda v: jnp.asarray(np.asarray(v), dtype=jnp.int32)
+    fp = spec.fuel_pumps
+    displacement = math.pi / 4 * (fp.plunger_diameter_mm / 1e3) ** 2 * fp.effective_stroke_mm / 1e3
+    main_vmax = fp.plungers * fp.strokes_per_rev * displacement * spec.engine.rated_speed_rpm / 60.0
+    rail = _rail(spec.fuel_rail, [main_vmax] * fp.count, fp, f)
+    pil = spec.pilot
+    gas = spec.gas_admission
+    layout, offset = [], 0
+    for group, count in [("injector", g.cylinders * spec.injectors.per_cylinder),
+                         ("pilot", g.cylinders * (pil.injectors.per_cylinder if pil else 0)),
+                         ("exhaust_valve", g.cylinders), ("gas_valve", g.cylinders if gas else 0),
+                         ("start_air", g.cylinders), ("lube", g.cylinders), ("fcv", fp.count),
+                         ("pilot_fcv", 1 if pil else 0)]:
+        layout.append((group, offset, count))
+        offset += count
+    bank = signal_bank_index(spec)
+    src, lo, hi, pcyl = [], [], [], []
+    for sen in spec.sensors:
+        per_cyl = sen.signal in SIGNALS_CYLINDER
+        for i in range(g.cylinders if per_cyl else 1):
+            if sen.signal == "p_cyl_bar" and len(pcyl) < g.cylinders:
+                pcyl.append(len(src))
+            src.append(bank[sen.signal] + i)
+            lo.append(sen.lo)
+            hi.append(sen.hi)
+    fb = spec.feedback
+    cm = spec.combustion
+    return PlantParams(
+        n_cyl=g.cylinders, n_inj=spec.injectors.per_cylinder,
+        n_pilot=pil.injectors.per_cylinder if pil else 0, n_pumps=fp.count,
+        ring=int(math.ceil(fb.max_dead_time_ms / 1e3 / dt_s)) + 1, act_layout=tuple(layout),
+        sensor_names=spec.sensor_names,
+        **{k_: f(v) for k_, v in values.items()},
+        rail=rail, inj=_injector(spec.injectors, f),
+        pilot_rail=_rail(pil.rail, [pil.pump.vmax_l_per_min / 6e4], pil.pump, f) if pil else None,
+        pilot_inj=_injector(pil.injectors, f) if pil else None,
+        gas=GasParams(
+            lhv=f(gas.lhv_mj_per_kg * 1e6), gas_r=f(gas.gas_constant_j_per_kg_k),
+            supply_t=f(gas.supply_temperature_c + T0_C), max_p=f(gas.max_supply_p_bar * BAR),
+            nominal_p=f(gas.nominal_p_bar * BAR), ramp=f(gas.ramp_bar_per_s * BAR),
+            vent=f(gas.vent_bar_per_s * BAR), flush_tau=f(gas.purge_flush_s),
+            cda=f(gas.flow_coefficient * math.pi / 4 * (gas.valve_diameter_mm / 1e3) ** 2),
+            open_rate=f(1e3 / gas.opening_time_ms), close_rate=f(1e3 / gas.closing_time_ms),
+            burn_angle=f(gas.burn_duration_deg * DEG)) if gas else None,
+        hr_taus=f([cm.heat_release_lag_ms / 1e3, (pil.heat_release_lag_ms if pil else 1.0) / 1e3,
+                   (gas.heat_release_lag_ms if gas else 1.0) / 1e3]),
+        lhvs=f([cm.lhv_diesel_mj_per_kg * 1e6, cm.lhv_diesel_mj_per_kg * 1e6,
+                (gas.lhv_mj_per_kg if gas else 0.0) * 1e6]),
+        rated_omega=f(spec.engine.rated_speed_rpm * RPM),
+        cylinder_ccm=i32(np.asarray(spec.ccm.cylinder_ccm) - 1),
+        pump_ccm=i32(np.asarray(spec.ccm.fuel_pump_fcv_ccm) - 1),
+        servo_ccm=i32(np.asarray(spec.ccm.servo_oil_control_ccm) - 1),
+        n_ccm_mask=f(np.ones(spec.ccm.count)),
+        lube_peak=f(fb.lube_peak_bar), lube_fall_tau=f(fb.lube_fall_ms / 1e3),
+        servo_bar=f(fb.servo_oil_bar), tc_table=f(fb.tc_speed_rpm),
+        sensor_src=i32(src), sensor_lo=f(lo), sensor_hi=f(hi), p_cyl_sensor=i32(pcyl),
+    )
+
+
+def _rail(r, vmax, pump, f) -> RailParams:
+    return RailParams(
+        k_over_v=f(r.bulk_modulus_bar * BAR / (r.volume_l / 1e3)), feed_p=f(r.feed_p_bar * BAR),
+        relief_set=f(r.relief_set_bar * BAR), relief_gain=f(r.relief_gain_l_per_s_bar / 1e3 / BAR),
+        nominal_p=f(r.nominal_p_bar * BAR), density=f(r.fuel_density_kg_per_m3),
+        pump_vmax=f(vmax), speed_coef=f(pump.speed_coefficient), fcv_a=f(pump.fcv_coefficients[0]),
+        fcv_b=f(pump.fcv_coefficients[1]), fcv_unit=f(pump.fcv_pct_per_unit))
+
+
+def _injector(m, f) -> InjectorParams:
+    return InjectorParams(p_lo=f(m.low_p_bar * BAR), p_hi=f(m.high_p_bar * BAR),
+                          t_lo=f(np.asarray(m.low_duration_ms) / 1e3), v_lo=f(np.asarray(m.low_volume_cm3) / 1e6),
+                          t_hi=f(np.asarray(m.high_duration_ms) / 1e3), v_hi=f(np.asarray(m.high_volume_cm3) / 1e6))
+
+
+def signal_bank_index(spec: EngineSpec) -> dict[str, int]:
+    """Where each signal starts in the plant's signal bank: engine signals, then one block
+    of n_cyl entries per cylinder signal (DESIGN.md signal names)."""
+    idx = {name: i for i, name in enumerate(SIGNALS_ENGINE)}
+    for k, name in enumerate(SIGNALS_CYLINDER):
+        idx[name] = len(SIGNALS_ENGINE) + k * spec.n_cyl
+    return idx

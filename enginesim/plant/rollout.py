@@ -1,9 +1,13 @@
 """Time loops over the plant step: a compiled chunk (outer scan of records, inner scan of
 steps) and a Python loop of equal chunks, so memory and compile time do not grow with the
-horizon. `vmap` over the leading batch axis of state and inputs for many scenarios."""
+horizon. `vmap` over the leading batch axis of scenario params, state and inputs.
+
+An optional `control(params, ctrl, state, inputs) -> (ctrl, inputs)` runs before every
+step inside the scan (a fused controller; `FixedFuel` is the plant-only one)."""
 from __future__ import annotations
 
 from functools import partial
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -11,40 +15,50 @@ from jax import lax
 
 from .inputs import PlantInputs
 from .params import PlantParams
+from .scenario import ScenarioParams
 from .state import PlantState
 from .step import step
 
 
-def _chunk(params, state, inputs, n_records, every):
-    def inner(s, _):
-        return step(params, s, inputs), None
-
-    def outer(s, _):
-        s, _ = lax.scan(inner, s, None, length=every)
-        return s, s
-
-    return lax.scan(outer, state, None, length=n_records)
+class Rollout(NamedTuple):
+    state: PlantState
+    records: Any          # PlantState with a time axis (NumPy), or None
+    ctrl: Any
+    inputs: PlantInputs
 
 
-run_chunk = jax.jit(_chunk, static_argnames=("n_records", "every"))
-"""(params, state, inputs, n_records, every) -> (state, records): n_records x every steps;
-records is the state after every `every` steps, stacked on a new leading axis."""
+def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
+    def inner(carry, _):
+        s, c, i = carry
+        if control is not None:
+            c, i = control(params, c, s, i)
+        return (step(params, scen, s, i), c, i), None
+
+    def outer(carry, _):
+        carry, _ = lax.scan(inner, carry, None, length=every)
+        return carry, carry[0]
+
+    return lax.scan(outer, (state, ctrl, inputs), None, length=n_records)
 
 
-@partial(jax.jit, static_argnames=("n_records", "every"))
-def run_chunk_batch(params, states, inputs, n_records, every):
-    """`run_chunk` for a batch: states and inputs carry a leading axis B; records come back
-    as (B, n_records, ...)."""
-    return jax.vmap(lambda s, i: _chunk(params, s, i, n_records, every))(states, inputs)
+run_chunk = jax.jit(_chunk, static_argnames=("n_records", "every", "control"))
+"""(params, scen, state, inputs, ctrl, n_records, every, control) -> ((state, ctrl, inputs),
+records): n_records x every steps; records is the state after every `every` steps."""
 
 
-def rollout(params: PlantParams, state: PlantState, inputs: PlantInputs, n_steps: int, *,
-            every: int = 1, chunk_records: int = 1000):
+@partial(jax.jit, static_argnames=("n_records", "every", "control"))
+def run_chunk_batch(params, scen, states, inputs, ctrl, n_records, every, control):
+    """`run_chunk` over a leading batch axis B of scen, states, inputs and ctrl; records
+    come back as (B, n_records, ...)."""
+    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control))(
+        scen, states, inputs, ctrl)
+
+
+def rollout(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
+            n_steps: int, *, every: int = 1, chunk_records: int = 1000, control=None,
+            ctrl=None) -> Rollout:
     """Run n_steps (a multiple of `every`), recording the state every `every` steps.
-
-    Batched when state.step has a leading axis. Returns (final state, records) with the
-    records as NumPy arrays, time along axis 0 (single) or 1 (batch).
-    """
+    Batched when state.step has a leading axis; records then have time on axis 1."""
     if n_steps % every:
         raise ValueError(f"n_steps={n_steps} is not a multiple of every={every}")
     batched = np.ndim(state.step) == 1
@@ -53,14 +67,15 @@ def rollout(params: PlantParams, state: PlantState, inputs: PlantInputs, n_steps
     pieces = []
     while total > 0:
         n = min(chunk_records, total)
-        state, rec = fn(params, state, inputs, n_records=n, every=every)
+        (state, ctrl, inputs), rec = fn(params, scen, state, inputs, ctrl, n_records=n, every=every,
+                                        control=control)
         pieces.append(jax.tree.map(np.asarray, rec))
         total -= n
     axis = 1 if batched else 0
     records = jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *pieces) if pieces else None
-    return state, records
+    return Rollout(state, records, ctrl, inputs)
 
 
 def stack(trees):
-    """Stack a list of pytrees (states or inputs of single scenarios) into one batch."""
+    """Stack a list of pytrees (states, inputs, scenario params) into one batch."""
     return jax.tree.map(lambda *xs: np.stack(xs), *trees)

@@ -6,32 +6,42 @@ import math
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
-from .params import RPM, PlantParams
+from .fuel import IDLE
+from .gas import P_AMBIENT
 from .kinematics import piston
+from .params import RPM, PlantParams
 from .receivers import boundary
+
+N_SOURCES = 3   # heat sources: main diesel, pilot diesel, gas
 
 
 @pytree_dataclass
 class CycleEval:
-    """Per-cylinder, per-cycle evaluation (cycle = BDC to BDC of that cylinder). Shapes (C,).
-
-    `work`, `pmax`, `pmax_angle`, `fuel` accumulate the running cycle; the `last_*` fields
-    hold the values of the last completed cycle until the next one completes.
-    """
+    """Per cylinder and cycle (BDC to BDC of that cylinder), from the sensed cylinder
+    pressure as the ECS's signal processor sees it. Shapes (C,), (C, 3) per heat source
+    (main, pilot, gas). Running accumulators, and the `last_*` values of the last completed
+    cycle, held until the next completes."""
+    p_prev: jnp.ndarray        # Pa, sensed pressure at the previous step
     work: jnp.ndarray          # J, integral of p dV
     pmax: jnp.ndarray          # Pa
     pmax_angle: jnp.ndarray    # rad after the cylinder's TDC, in (-pi, pi]
-    fuel: jnp.ndarray          # kg
-    last_imep: jnp.ndarray     # Pa
-    last_pmax: jnp.ndarray     # Pa
+    fuel: jnp.ndarray          # (C, 3) kg injected (gas: burned)
+    heat: jnp.ndarray          # (C, 3) J released
+    exh_mt: jnp.ndarray        # kg K, exhaust-valve outflow x temperature
+    exh_m: jnp.ndarray         # kg through the exhaust valve
+    last_imep: jnp.ndarray
+    last_pmax: jnp.ndarray
     last_pmax_angle: jnp.ndarray
-    last_fuel: jnp.ndarray     # kg
+    last_fuel: jnp.ndarray     # (C, 3)
+    last_heat: jnp.ndarray     # (C, 3)
+    last_exh_t: jnp.ndarray    # K, mass-mean temperature of the exhaust gas
     cycles: jnp.ndarray        # int32, completed cycles
 
 
 @pytree_dataclass
 class PlantState:
-    """Shapes: scalars unless noted, C = n_cyl.
+    """Shapes: scalars unless noted. C cylinders, I/Q injectors, N_fb feedback channels,
+    S sensors, N_act actuator channels, D the dead-time ring.
 
     Time is the integer `step` (t = step * dt) and the crank angle is kept in [0, 2 pi) with
     the revolution count apart, so float32 keeps its resolution over a 600 s horizon.
@@ -43,30 +53,69 @@ class PlantState:
     mass: jnp.ndarray          # (C,) kg of gas in each cylinder
     temp: jnp.ndarray          # (C,) K
     ev_lift: jnp.ndarray       # (C,) m
-    heat_rate: jnp.ndarray     # (C,) W, PT1 state of the heat release
+    heat_rate: jnp.ndarray     # (C, 3) W, PT1 states of the heat release per source
     load: jnp.ndarray          # lagged indicated power / rated power
+    rail_p: jnp.ndarray        # Pa, main rail
+    pilot_p: jnp.ndarray       # Pa, pilot rail (feed pressure on diesel engines)
+    relief: jnp.ndarray        # (2,) relief flow of main and pilot rail, m3/s (> 0: open)
+    inj_elapsed: jnp.ndarray   # (C, I) s of command time into the running pulse
+    pil_elapsed: jnp.ndarray   # (C, Q)
+    gas_p: jnp.ndarray         # Pa, GVU outlet
+    gas_quality: jnp.ndarray   # 1 fuel gas, 0 inert purge gas
+    gav_pos: jnp.ndarray       # (C,) 0..1
+    gas_unburnt: jnp.ndarray   # (C,) kg of fuel gas trapped, not yet burning
+    gas_burn_total: jnp.ndarray
+    gas_burn_left: jnp.ndarray
+    gas_burn_start: jnp.ndarray  # (C,) rad, local angle at ignition
+    fb_ring: jnp.ndarray       # (D, N_fb) raw feedback values, for the dead times
+    fb_out: jnp.ndarray        # (N_fb,) feedback signals after lag and rate limit
+    sensed: jnp.ndarray        # (S,) what the ECS reads, engineering units
+    valid: jnp.ndarray         # (S,) 1.0 = reading inside the 4-20 mA band
+    held: jnp.ndarray          # (S,) last reading before a stuck fault
+    diag: jnp.ndarray          # (N_act,) actuator diagnostics: 0 ok, 1 open, 2 short circuit
     cycle: CycleEval
 
 
-def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float = 0.0) -> PlantState:
-    """Cylinders filled with scavenge air at the receiver state for the starting load.
+def feedback_channels(params: PlantParams) -> int:
+    return 4 * params.n_cyl + 4
 
-    A running start (speed_rpm > 0) assumes the propeller-law load at that speed.
-    """
+
+def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float = 0.0,
+               gas: bool = False) -> PlantState:
+    """Cylinders filled with scavenge air at the receiver state for the starting load; rails
+    at their feed pressure from standstill, at their nominal pressure when running.
+    A running start (speed_rpm > 0) assumes the propeller-law load at that speed; `gas`
+    starts with the GVU at its nominal pressure and fuel gas in the line."""
     dt = params.dt_s.dtype
     c = params.n_cyl
     omega = jnp.asarray(speed_rpm * RPM, dt)
-    rated_omega = jnp.cbrt(params.rated_power / params.prop_k)
-    load = jnp.clip((omega / rated_omega) ** 3, 0.0, 1.1).astype(dt)
+    load = jnp.clip((omega / params.rated_omega) ** 3, 0.0, 1.1).astype(dt)
     crank = jnp.asarray(math.radians(crank_deg % 360.0), dt)
-    p_scav, t_scav, _, _ = boundary(params, load)
+    p_scav, t_scav, p_exh, t_exh = boundary(params, load)
     _, vol, _ = piston(params, crank - params.tdc_angle)
     mass = p_scav * vol / (params.gas_r * t_scav)
     zeros = jnp.zeros((c,), dt)
+    running = speed_rpm > 0
+    rail = params.rail.nominal_p if running else params.rail.feed_p
+    pr = params.pilot_rail
+    pilot = (pr.nominal_p if running else pr.feed_p) if pr is not None else jnp.asarray(0.0, dt)
+    n_fb = feedback_channels(params)
+    n_s = len(params.sensor_names)
+    n_act = params.act_layout[-1][1] + params.act_layout[-1][2]
+    zeros3 = jnp.zeros((c, N_SOURCES), dt)
     return PlantState(
         step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
-        mass=mass, temp=jnp.full((c,), t_scav, dt), ev_lift=zeros, heat_rate=zeros, load=load,
-        cycle=CycleEval(work=zeros, pmax=zeros, pmax_angle=zeros, fuel=zeros, last_imep=zeros,
-                        last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros,
-                        cycles=jnp.zeros((c,), jnp.int32)),
+        mass=mass, temp=jnp.full((c,), t_scav, dt), ev_lift=zeros, heat_rate=zeros3, load=load,
+        rail_p=jnp.asarray(rail, dt), pilot_p=jnp.asarray(pilot, dt), relief=jnp.zeros((2,), dt),
+        inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
+        gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),
+        gas_quality=jnp.asarray(1.0 if gas else 0.0, dt), gav_pos=zeros,
+        gas_unburnt=zeros, gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
+        fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
+        sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt),
+        diag=jnp.zeros((n_act,), dt),
+        cycle=CycleEval(p_prev=mass * params.gas_r * t_scav / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
+                        fuel=zeros3, heat=zeros3, exh_mt=zeros, exh_m=zeros, last_imep=zeros,
+                        last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
+                        last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.zeros((c,), jnp.int32)),
     )

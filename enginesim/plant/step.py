@@ -1,65 +1,143 @@
-"""The plant step: one pure function advancing every cylinder and the crank by dt.
-
-A linear pipeline of the stages of DESIGN.md; each stage is a pure function in its own
-module, vectorised over the cylinder axis.
-"""
+"""The plant step: one pure function advancing every cylinder, both rails and the crank
+by dt. A linear pipeline of the stages of DESIGN.md, each a pure function in its own
+module, vectorised over the cylinder axis."""
 from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import fuel, gas
 from .actuation import actuate
-from .cylinders import Boundary, advance, port_area, valve_area
+from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
+from .feedback import feedback_step
 from .inputs import PlantInputs
 from .kinematics import piston
 from .mechanics import advance_speed, induced_torque
-from .params import PlantParams
+from .params import BAR, PlantParams
 from .receivers import boundary, lag_load
+from .scenario import ScenarioParams
+from .sensors import sense
 from .state import PlantState
 
 TWO_PI = 2.0 * jnp.pi
 
 
-def step(params: PlantParams, state: PlantState, inputs: PlantInputs) -> PlantState:
+def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs) -> PlantState:
     dt = params.dt_s
+    t = state.step.astype(dt.dtype) * dt
     # The crank is taken to turn at the current speed through the step; the cylinders see
-    # volume and port area at both ends of it, and the torque they give back is averaged
+    # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
     dphi = state.omega * dt
     local0 = state.crank - params.tdc_angle
     local1 = local0 + dphi
 
     # 1. actuation
-    act = actuate(params, inputs, local0, dphi, state.ev_lift)
+    act = actuate(params, inputs, scen.faults, t, local0, dphi, state.ev_lift, state.gav_pos)
 
-    # heat release: rectangular fuel rate (from actuation) through a PT1, times LHV
-    # (paper sec. "Fuel Injection"); exact discretisation of the PT1.
-    a = 1.0 - jnp.exp(-dt / params.hr_tau)
-    heat1 = state.heat_rate + a * (act.fuel_kg * params.lhv / dt - state.heat_rate)
+    # 2. fuel systems: injectors at the current rail pressure, pumps, rails
+    inj_e, inj_v = fuel.injector_step(params.inj, state.rail_p, state.inj_elapsed, inputs.inj_soi,
+                                      inputs.inj_dur, local0[:, None], dphi, dt, act.inj_ok,
+                                      act.inj_stuck, act.inj_stuck_value)
+    n_rel = state.omega / params.rated_omega
+    v_in = jnp.sum(fuel.pump_flow(params.rail, n_rel, act.fcv_pct))
+    rail_p, relief = fuel.rail_step(params.rail, state.rail_p, v_in, jnp.sum(inj_v) / dt, dt)
+    main_kg = jnp.sum(inj_v, axis=1) * params.rail.density
+    if params.pilot_rail is not None:
+        pil_e, pil_v = fuel.injector_step(params.pilot_inj, state.pilot_p, state.pil_elapsed, inputs.pil_soi,
+                                          inputs.pil_dur, local0[:, None], dphi, dt, act.pil_ok,
+                                          act.pil_stuck, act.pil_stuck_value)
+        pv_in = jnp.sum(fuel.pump_flow(params.pilot_rail, 1.0, act.pilot_fcv_pct))   # electric pump
+        pilot_p, p_relief = fuel.rail_step(params.pilot_rail, state.pilot_p, pv_in, jnp.sum(pil_v) / dt, dt)
+        pilot_kg = jnp.sum(pil_v, axis=1) * params.pilot_rail.density
+    else:
+        pil_e, pilot_p, p_relief = state.pil_elapsed, state.pilot_p, jnp.zeros_like(relief)
+        pilot_kg = jnp.zeros_like(main_kg)
+
+    # gas: GVU supply, and trapped gas ignited by the pilot (or main) injection
+    if params.gas is not None:
+        gp = params.gas
+        gas_p, quality = gas.gvu_step(gp, state.gas_p, state.gas_quality, inputs.gas_enable,
+                                      inputs.gas_p_set, act.gas_tripped, dt)
+        ignite = (pilot_kg > 0.0) | (main_kg > 0.0)
+        unburnt, b_total, b_left, b_start, gas_kg = gas.burn_step(
+            gp, state.gas_unburnt, state.gas_burn_total, state.gas_burn_left, state.gas_burn_start,
+            ignite, local0, dphi)
+    else:
+        gas_p, quality = state.gas_p, state.gas_quality
+        unburnt, b_total, b_left, b_start = (state.gas_unburnt, state.gas_burn_total,
+                                             state.gas_burn_left, state.gas_burn_start)
+        gas_kg = jnp.zeros_like(main_kg)
+
+    # heat release: rectangular rate through a PT1 per source, times LHV (sec. "Fuel Injection")
+    fuel_kg = jnp.stack([main_kg, pilot_kg, gas_kg], axis=1)                          # (C, 3)
+    a = 1.0 - jnp.exp(-dt / params.hr_taus)
+    heat1 = state.heat_rate + a * (fuel_kg * params.lhvs / dt - state.heat_rate)
 
     # 3. cylinders
     p_scav, t_scav, p_exh, t_exh = boundary(params, state.load)
-    p_b = jnp.stack([p_scav, p_exh, params.sa_p])
-    t_b = jnp.stack([t_scav, t_exh, params.sa_t])
     x0, v0, g0 = piston(params, local0)
     x1, v1, g1 = piston(params, local1)
     sa_cda = params.sa_cda * act.sa_open
-    areas = lambda x, lift: jnp.stack([port_area(params, x), valve_area(params, lift), sa_cda], -1)
-    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0), state.heat_rate)
-    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1), heat1)
-    mass1, temp1, p0, p1 = advance(params, state.mass, state.temp, b0, b1, p_b, t_b)
+    res_p, res_t, res_r = [p_scav, p_exh, params.sa_p], [t_scav, t_exh, params.sa_t], [params.gas_r] * 3
+    one_way = [False, False, False]
+    if params.gas is not None:
+        res_p.append(gas_p), res_t.append(params.gas.supply_t), res_r.append(params.gas.gas_r)
+        one_way.append(True)
+    res = Reservoirs(jnp.stack(res_p), jnp.stack(res_t), jnp.stack(res_r), jnp.asarray(one_way))
+
+    def areas(x, lift, gav):
+        cols = [port_area(params, x), valve_area(params, lift), sa_cda]
+        if params.gas is not None:
+            cols.append(params.gas.cda * gav)
+        return jnp.stack(cols, -1)
+
+    heat0_w, heat1_w = jnp.sum(state.heat_rate, axis=1), jnp.sum(heat1, axis=1)
+    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), heat0_w)
+    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), heat1_w)
+    mass1, temp1, p0, p1, flows = advance(params, state.mass, state.temp, b0, b1, res)
+    if params.gas is not None:
+        # trapped fuel gas: admitted (times its quality), carried out with the outflow
+        out_frac = jnp.sum(jnp.maximum(-flows, 0.0), axis=1) * dt / state.mass
+        unburnt = jnp.maximum(unburnt * (1.0 - out_frac) + flows[:, 3] * quality * dt, 0.0)
 
     # 4. mechanics
     m_ind = 0.5 * (induced_torque(params, p0, p_scav, g0) + induced_torque(params, p1, p_scav, g1))
-    omega1, _, _ = advance_speed(params, state.omega, m_ind, inputs)
+    omega1, _, _ = advance_speed(params, state.omega, m_ind, inputs, act.load_mult)
     crank = state.crank + dphi
     fwd, back = crank >= TWO_PI, crank < 0.0
     crank = jnp.where(fwd, crank - TWO_PI, jnp.where(back, crank + TWO_PI, crank))
     rev = state.rev + fwd.astype(state.rev.dtype) - back.astype(state.rev.dtype)
     load1 = lag_load(params, state.load, m_ind * state.omega)
 
-    # 7. evaluation
-    cycle = update_cycle(params, state.cycle, p0, p1, v0, v1, local0, dphi, act.fuel_kg)
+    # 5. feedback: raw values, then dead time, lag and rate limit
+    servo_alive = jnp.any(act.ccm_alive[params.servo_ccm])
+    raw = jnp.concatenate([
+        act.lift1 / params.ev_max_lift * 100.0, act.gav1 * 100.0, act.lube * params.lube_peak,
+        jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
+                   p_exh / BAR, jnp.interp(state.load, params.rec_load, params.tc_table)]),
+        state.cycle.last_exh_t - 273.15])
+    step_i = state.step
+    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, step_i, raw)
 
-    return PlantState(step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1,
-                      temp=temp1, ev_lift=act.lift1, heat_rate=heat1, load=load1, cycle=cycle)
+    # 6. sensors
+    c = params.n_cyl
+    bank = jnp.concatenate([
+        jnp.stack([omega1 * (30.0 / jnp.pi), crank * (180.0 / jnp.pi), rail_p / BAR, pilot_p / BAR,
+                   gas_p / BAR, fb[3 * c + 1], fb[3 * c + 2], fb[3 * c + 3], fb[3 * c]]),
+        p1 / BAR, fb[:c], fb[c:2 * c], fb[2 * c:3 * c], fb[3 * c + 4:]])
+    sensed, valid, held = sense(params, scen, t, step_i, bank, state.held)
+
+    # 7. evaluation, from the sensed cylinder pressure
+    p_meas = sensed[params.p_cyl_sensor] * BAR
+    heat_j = 0.5 * (state.heat_rate + heat1) * dt
+    cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
+                         jnp.maximum(-flows[:, 1], 0.0) * dt, state.temp)
+
+    return PlantState(
+        step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,
+        ev_lift=act.lift1, heat_rate=heat1, load=load1, rail_p=rail_p, pilot_p=pilot_p,
+        relief=jnp.stack([relief, p_relief if params.pilot_rail is not None else 0.0 * relief]),
+        inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
+        gas_unburnt=unburnt, gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
+        fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle)

@@ -1,0 +1,38 @@
+"""Gas admission for dual-fuel engines: the emulated gas valve unit (GVU) and the trapped
+gas that burns after pilot ignition (paper sec. "Modular approach": gas heat added to the
+same cylinder energy equation)."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .actuation import window_overlap
+from .params import BAR, GasParams
+
+P_AMBIENT = 1.013 * BAR
+
+
+def gvu_step(gp: GasParams, p_gas, quality, enable, p_set, tripped, dt):
+    """Supply pressure ramps to its setpoint while gas is enabled and not tripped, else it
+    vents to ambient and the line is purged with inert gas (quality 0: no heating value);
+    after a purge, fuel gas flushes the inert gas out with time constant `flush_tau`.
+    Returns (p_gas, quality)."""
+    on = (enable > 0.5) & ~tripped
+    target = jnp.where(on, jnp.clip(p_set, P_AMBIENT, gp.max_p), P_AMBIENT)
+    p1 = p_gas + jnp.clip(target - p_gas, -gp.vent * dt, gp.ramp * dt)
+    q1 = jnp.where(on, quality + (1.0 - quality) * (1.0 - jnp.exp(-dt / gp.flush_tau)), 0.0)
+    return p1, q1
+
+
+def burn_step(gp: GasParams, unburnt, burn_total, burn_left, burn_start, ignite, local0, dphi):
+    """Trapped gas burns with a rectangular rate over `burn_angle` from the ignition angle.
+    Shapes (C,). Returns (unburnt, burn_total, burn_left, burn_start, gas burned this step)."""
+    # A burn counts as finished when all but a rounding residue is released; the residue
+    # joins the next charge, so no gas energy is lost and no cycle misses its ignition.
+    start = ignite & (unburnt > 0.0) & (burn_left <= 1e-3 * burn_total)
+    burn_total = jnp.where(start, unburnt + burn_left, burn_total)
+    burn_left = jnp.where(start, unburnt + burn_left, burn_left)
+    burn_start = jnp.where(start, local0, burn_start)
+    unburnt = jnp.where(start, 0.0, unburnt)
+    share = window_overlap(burn_start, burn_start + gp.burn_angle, local0, local0 + dphi) / gp.burn_angle
+    burned = jnp.minimum(burn_left, burn_total * share)
+    return unburnt, burn_total, burn_left - burned, burn_start, burned

@@ -1,0 +1,55 @@
+"""Stage 6, sensors: what the ECS sees. Each sensor reads one entry of the signal bank on
+a 4-20 mA loop over [lo, hi], with seeded noise and the sensor faults of the scenario."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import faults as flt
+from .faults import FaultSlots, active
+from .params import PlantParams
+from .scenario import ScenarioParams
+
+
+def _mix(x):
+    """A 32-bit integer hash (lowbias32): counter-based noise, so a reading depends only on
+    (seed, step, sensor), never on the chunking or the batch it runs in."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def normal(seed, step, n: int, dtype):
+    """n standard normal samples for this (seed, step), by Box-Muller on hashed counters."""
+    i = jnp.arange(n, dtype=jnp.uint32)
+    k = (seed.astype(jnp.uint32) * jnp.uint32(0x9E3779B9) + step.astype(jnp.uint32) * jnp.uint32(0x85EBCA6B)
+         + i * jnp.uint32(0xC2B2AE35))
+    u1 = ((_mix(k) >> 8).astype(dtype) + 1.0) * (1.0 / 16777216.0)
+    u2 = (_mix(k ^ jnp.uint32(0x68E31DA4)) >> 8).astype(dtype) * (1.0 / 16777216.0)
+    return jnp.sqrt(-2.0 * jnp.log(u1)) * jnp.cos(2.0 * jnp.pi * u2)
+
+
+def sense(params: PlantParams, scen: ScenarioParams, t, step, bank, held):
+    """bank (N_sig,) true and feedback signals; held (S,) the previous readings.
+    Returns (sensed (S,), valid (S,) as 0/1, held (S,))."""
+    f: FaultSlots = scen.faults
+    n = params.sensor_src.shape[0]
+    value = bank[params.sensor_src]
+    lo, hi = params.sensor_lo, params.sensor_hi
+    loss, _ = active(f, t, flt.SENSOR_LOSS, n)
+    stuck, _ = active(f, t, flt.SENSOR_STUCK, n)
+    _, offset = active(f, t, flt.SENSOR_OFFSET, n)
+    _, extra_noise = active(f, t, flt.SENSOR_NOISE, n)
+    # drift: value x (t - t_on), summed over active drift slots
+    on = (f.kind == flt.SENSOR_DRIFT) & (t >= f.t_on) & (t < f.t_off)
+    hit = on[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])
+    drift = jnp.sum(jnp.where(hit, (f.value * (t - f.t_on))[:, None], 0.0), axis=0)
+    z = normal(scen.seed, step, n, value.dtype)
+    reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
+    reading = jnp.where(stuck, held, reading)
+    ma = 4.0 + 16.0 * (reading - lo) / (hi - lo)
+    ma = jnp.where(loss, 0.0, ma)
+    valid = ((ma >= 3.8) & (ma <= 20.5)).astype(value.dtype)
+    sensed = lo + (jnp.clip(ma, 0.0, 24.0) - 4.0) / 16.0 * (hi - lo)
+    return sensed, valid, reading

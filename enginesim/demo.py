@@ -33,6 +33,8 @@ class SteadyState:
     bsfc_g_per_kwh: float        # diesel equivalent (fuel energy / diesel LHV)
     gas_energy_share: float
     rail_p_bar: float
+    rail_range_bar: tuple[float, float]   # min, max over the last revolution's records
+    heat_ratio: tuple[float, float, float]   # released heat / (fuel x LHV): main, pilot, gas
     fcv_pct: float
     injection_ms: float          # main injection command duration
     torque_ind_knm: float        # cycle mean, from IMEP
@@ -66,7 +68,8 @@ class SteadyState:
             f"  indicated efficiency {100 * self.indicated_efficiency:5.1f} %   "
             f"BSFC {self.bsfc_g_per_kwh:5.1f} g/kWh (diesel equivalent)   gas share "
             f"{100 * self.gas_energy_share:4.1f} %   scavenge air {self.scav_p_bar:.2f} bar",
-            f"  rail             {self.rail_p_bar:8.1f} bar at FCV {self.fcv_pct:5.1f} %, "
+            f"  rail             {self.rail_p_bar:8.1f} bar ({self.rail_range_bar[0]:.0f}-"
+            f"{self.rail_range_bar[1]:.0f} over a revolution) at FCV {self.fcv_pct:5.1f} %, "
             f"main injection {self.injection_ms:5.1f} ms",
             f"  torque: induced {self.torque_ind_knm:7.1f} kNm = friction {self.torque_fric_knm:6.1f}"
             f" + propeller {self.torque_load_knm:7.1f} kNm  (balance error {100 * self.torque_balance_error:+.2f} %)",
@@ -127,6 +130,9 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
     fuel = np.asarray(c.last_fuel, dtype=np.float64).sum(axis=0)          # main, pilot, gas
     energy = float(np.sum(fuel * np.asarray(params.lhvs, dtype=np.float64)))
     lhv_d = float(params.lhvs[0])
+    rails = np.asarray(rec.rail_p, dtype=np.float64)[-rev_samples:]
+    heat = np.asarray(c.last_heat, dtype=np.float64).sum(axis=0)
+    fuel_energy = fuel * np.asarray(params.lhvs, dtype=np.float64)
     cycles_per_s = omega / (2 * math.pi)
     return SteadyState(
         engine=spec.name, mode=mode, dt_s=dt_s, batch=batch,
@@ -139,7 +145,10 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
         indicated_efficiency=float(imep.sum() * vs / energy),
         bsfc_g_per_kwh=energy / lhv_d * cycles_per_s * 3.6e9 / p_brake,
         gas_energy_share=float(fuel[2] * float(params.lhvs[2]) / energy),
-        rail_p_bar=float(final.rail_p) / BAR, fcv_pct=float(np.mean(final_inputs.fcv_pct)),
+        rail_p_bar=float(final.rail_p) / BAR,
+        rail_range_bar=(float(rails.min()) / BAR, float(rails.max()) / BAR),
+        heat_ratio=tuple(float(h / f) if f > 0 else float("nan") for h, f in zip(heat, fuel_energy)),
+        fcv_pct=float(np.mean(final_inputs.fcv_pct)),
         injection_ms=float(np.mean(final_inputs.inj_dur)) * 1e3,
         torque_ind_knm=m_ind / 1e3, torque_fric_knm=float(params.fric_torque) / 1e3,
         torque_load_knm=m_load / 1e3,

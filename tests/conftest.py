@@ -30,3 +30,18 @@ def params32(x62):
 @pytest.fixture(scope="session")
 def params64(x62):
     return plant.make_params(x62, dtype=jnp.float64)
+
+
+_STEADY = {}
+
+
+@pytest.fixture(scope="session")
+def steady():
+    """steady(engine_name, mode) -> demo.SteadyState, computed once per session."""
+    from enginesim.demo import steady_state
+
+    def get(name, mode="diesel"):
+        if (name, mode) not in _STEADY:
+            _STEADY[name, mode] = steady_state(es.load_engine(name), seconds=40.0, mode=mode)
+        return _STEADY[name, mode]
+    return get

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from enginesim import plant
-from enginesim.demo import steady_state
 from enginesim.plant.mechanics import induced_torque
 from enginesim.plant.params import DEG, RPM
 
@@ -80,8 +79,8 @@ def test_induced_torque_equals_pressure_times_volume_derivative(params64, x62):
 
 
 @pytest.fixture(scope="module")
-def settled(x62):
-    return steady_state(x62, seconds=40.0)
+def settled(steady):
+    return steady("x62df")
 
 
 def test_constant_fuel_settles_where_torques_balance(settled):

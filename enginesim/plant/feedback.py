@@ -21,15 +21,14 @@ def channel_groups(n_cyl: int) -> np.ndarray:
 def feedback_step(params: PlantParams, scen: ScenarioParams, ring, out, step, raw):
     """ring (D, N), out (N,), raw (N,) this step's undelayed values. Returns (ring, out).
 
-    Before a channel has `delay` steps of history it reads the current raw value, and the
+    Before a channel has `delay` steps of history it reads the first raw value, and the
     first step starts every output at its raw value (a warm start, not a ramp from zero)."""
     groups = channel_groups(params.n_cyl)
     d = params.ring
     slot = jnp.mod(step, d)
     ring = ring.at[slot].set(raw)
     delay = scen.fb_delay[groups]
-    delayed = ring[jnp.mod(step - delay, d), jnp.arange(raw.shape[0])]
-    delayed = jnp.where(step < delay, raw, delayed)
+    delayed = ring[jnp.mod(jnp.maximum(step - delay, 0), d), jnp.arange(raw.shape[0])]
     tau = scen.fb_tau[groups]
     # Lubrication pulses rise with the group's lag and decay with their own fall time.
     tau = jnp.where((groups == LUBE) & (delayed < out), params.lube_fall_tau, tau)

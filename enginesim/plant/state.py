@@ -35,7 +35,7 @@ class CycleEval:
     last_fuel: jnp.ndarray     # (C, 3)
     last_heat: jnp.ndarray     # (C, 3)
     last_exh_t: jnp.ndarray    # K, mass-mean temperature of the exhaust gas
-    cycles: jnp.ndarray        # int32, completed cycles
+    cycles: jnp.ndarray        # int32, completed cycles; -1 until the first BDC
 
 
 @pytree_dataclass
@@ -117,5 +117,5 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
         cycle=CycleEval(p_prev=mass * params.gas_r * t_scav / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
-                        last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.zeros((c,), jnp.int32)),
+                        last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32)),
     )

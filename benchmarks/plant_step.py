@@ -1,5 +1,6 @@
-"""Plant-only throughput (no controller yet): compile time and scenario-steps/s of the
-compiled chunk for a fixed-fuel engine at several batch sizes, one JSON line each.
+"""Plant throughput without the ECS: compile time and scenario-steps/s of the compiled
+chunk for the full plant (fuel systems, feedback, sensors) under the fixed-fuel loop
+(`plant.FixedFuel`), at several batch sizes, one JSON line each.
 
     python benchmarks/plant_step.py [--engine x62df] [--batches 1 16 256] [--seconds 10]
 """
@@ -20,21 +21,25 @@ from enginesim import plant
 
 def measure(spec, batch, seconds, dt_s, dtype):
     params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
+    scen = plant.scenario_params(spec, dt_s=dt_s, dtype=dtype)
     state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm)
-    inputs = plant.nominal_inputs(spec, fuel_kg=spec.rated_fuel_kg_per_cycle, dtype=dtype)
+    inputs = plant.nominal_inputs(spec, dtype=dtype)
+    ctrl = plant.fixed_fuel(spec, spec.rated_fuel_kg_per_cycle, dtype=dtype)
     every = 10
     n_rec = int(round(seconds / dt_s)) // every
     if batch > 1:
-        state, inputs = plant.stack([state] * batch), plant.stack([inputs] * batch)
+        scen, state, inputs, ctrl = (plant.stack([x] * batch) for x in (scen, state, inputs, ctrl))
         fn = plant.run_chunk_batch
     else:
         fn = plant.run_chunk
+    args = (params, scen, state, inputs, ctrl)
+    kw = dict(n_records=n_rec, every=every, control=plant.fixed_fuel_control)
     t0 = time.perf_counter()
-    compiled = fn.lower(params, state, inputs, n_records=n_rec, every=every).compile()
+    compiled = fn.lower(*args, **kw).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(params, state, inputs))  # warm-up, finished before timing
+    jax.block_until_ready(compiled(*args))  # warm-up, finished before timing
     t0 = time.perf_counter()
-    out = compiled(params, state, inputs)
+    out = compiled(*args)
     jax.block_until_ready(out)
     run_s = time.perf_counter() - t0
     steps = n_rec * every

@@ -139,7 +139,7 @@ def test_batch_equals_single_runs_float64(params64, x62):
         for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(single)):
             if np.issubdtype(want.dtype, np.integer):
                 np.testing.assert_array_equal(got[i], want)
-            else:
+            elif want.size:
                 np.testing.assert_allclose(got[i], want, rtol=1e-11, atol=1e-11 * np.max(np.abs(want)))
 
 

@@ -6,6 +6,7 @@ An optional `control(params, ctrl, state, inputs) -> (ctrl, inputs)` runs before
 step inside the scan (a fused controller; `FixedFuel` is the plant-only one)."""
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -27,6 +28,12 @@ class Rollout(NamedTuple):
     inputs: PlantInputs
 
 
+def recordable(state: PlantState) -> PlantState:
+    """The state as recorded: without the dead-time ring, which is most of its size and
+    no signal of its own (records would otherwise grow by D x N_fb per sample)."""
+    return dataclasses.replace(state, fb_ring=state.fb_ring[:0])
+
+
 def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
     def inner(carry, _):
         s, c, i = carry
@@ -36,14 +43,15 @@ def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
 
     def outer(carry, _):
         carry, _ = lax.scan(inner, carry, None, length=every)
-        return carry, carry[0]
+        return carry, recordable(carry[0])
 
     return lax.scan(outer, (state, ctrl, inputs), None, length=n_records)
 
 
 run_chunk = jax.jit(_chunk, static_argnames=("n_records", "every", "control"))
 """(params, scen, state, inputs, ctrl, n_records, every, control) -> ((state, ctrl, inputs),
-records): n_records x every steps; records is the state after every `every` steps."""
+records): n_records x every steps; records is the state after every `every` steps
+(`recordable`: without the dead-time ring)."""
 
 
 @partial(jax.jit, static_argnames=("n_records", "every", "control"))

@@ -156,3 +156,32 @@ def test_heat_released_per_cycle_equals_fuel_times_lhv(steady, mode, sources):
     ss = steady("x62df", mode)
     for k in sources:
         assert ss.heat_ratio[k] == pytest.approx(1.0, abs=0.005), (mode, k)
+
+
+def test_pumps_cover_full_load_with_margin_and_one_pump_lost_at_low_load(x62, x92):
+    """Hand computation from the file: all pumps at rated speed deliver at least 25 % more
+    than the rated fuel flow; at 25 % propeller load (n = 0.63 n_rated) the remaining pumps
+    still deliver 1.5 times the fuel flow there (BSFC taken 20 % above rated)."""
+    for spec in (x62, x92):
+        rated = spec.rated_fuel_kg_per_cycle * spec.n_cyl * spec.engine.rated_speed_rpm / 60.0
+        demand = rated / spec.fuel_rail.fuel_density_kg_per_m3                      # m3/s
+        full = spec.fuel_pumps.count * 0.84 * hand_vmax(spec)
+        assert full > 1.25 * demand, spec.name
+        n_rel = 0.25 ** (1 / 3)
+        low = (spec.fuel_pumps.count - 1) * 0.84 * n_rel * hand_vmax(spec)
+        assert low > 1.5 * 0.25 * 1.2 * demand, spec.name
+
+
+def test_mixed_diesel_gas_operation_runs_and_conserves_energy(x62):
+    """Main diesel, pilot and gas at once: every source burns, each heat = fuel x LHV."""
+    params = plant.make_params(x62)
+    state = plant.init_state(params, speed_rpm=97.0, gas=True)
+    inputs = plant.nominal_inputs(x62, gas=True, gas_window_deg=9.0)
+    ctrl = plant.fixed_fuel(x62, 0.5 * x62.rated_fuel_kg_per_cycle, pilot_kg=0.0007)
+    final, _ = run(params, state, inputs, 8000, every=100, spec=x62,
+                   control=plant.fixed_fuel_control, ctrl=ctrl)
+    fuel_kg = np.asarray(final.cycle.last_fuel, dtype=float).sum(axis=0)
+    heat = np.asarray(final.cycle.last_heat, dtype=float).sum(axis=0)
+    assert np.all(fuel_kg > 0)
+    np.testing.assert_allclose(heat, fuel_kg * np.asarray(params.lhvs, dtype=float), rtol=0.005)
+    assert 85.0 < float(final.omega) * 30 / np.pi < 110.0

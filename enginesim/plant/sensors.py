@@ -48,8 +48,10 @@ def sense(params: PlantParams, scen: ScenarioParams, t, step, bank, held):
     z = normal(scen.seed, step, n, value.dtype)
     reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
     reading = jnp.where(stuck, held, reading)
-    ma = 4.0 + 16.0 * (reading - lo) / (hi - lo)
-    ma = jnp.where(loss, 0.0, ma)
-    valid = ((ma >= 3.8) & (ma <= 20.5)).astype(value.dtype)
-    sensed = lo + (jnp.clip(ma, 0.0, 24.0) - 4.0) / 16.0 * (hi - lo)
+    # The 4-20 mA loop in engineering units (no round trip through mA, which would only add
+    # rounding): the loop saturates at 0 and 24 mA, the ECS flags readings outside
+    # 3.8-20.5 mA, and a lost sensor reads 0 mA.
+    span = hi - lo
+    sensed = jnp.where(loss, lo - 0.25 * span, jnp.clip(reading, lo - 0.25 * span, lo + 1.25 * span))
+    valid = (~loss & (reading >= lo - 0.0125 * span) & (reading <= lo + 1.03125 * span)).astype(value.dtype)
     return sensed, valid, reading

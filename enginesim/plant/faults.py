@@ -58,9 +58,3 @@ def active(f: FaultSlots, t, kind: int, n: int):
     last = jnp.max(jnp.where(hit, jnp.arange(hit.shape[0])[:, None], -1), axis=0)
     value = jnp.where(mask, f.value[jnp.clip(last, 0)], 0.0)
     return mask, value
-
-
-def onset(f: FaultSlots, kind: int, n: int):
-    """(n,) onset time of the active-or-future fault of this kind per target (inf if none)."""
-    hit = (f.kind == kind)[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])
-    return jnp.min(jnp.where(hit, f.t_on[:, None], jnp.inf), axis=0)

@@ -31,6 +31,9 @@ def signals(params: PlantParams, state: PlantState) -> dict[str, np.ndarray]:
         "scav_p_bar": np.asarray(p_scav) / BAR,
         "exh_rec_p_bar": np.asarray(p_exh) / BAR,
         "load_pct": np.asarray(state.load) * 100.0,
+        "rail_p_bar": np.asarray(state.rail_p) / BAR,
+        "pilot_rail_p_bar": np.asarray(state.pilot_p) / BAR,
+        "gas_p_bar": np.asarray(state.gas_p) / BAR,
     }
     ev_pos = np.asarray(state.ev_lift) / float(params.ev_max_lift) * 100.0
     for i in range(params.n_cyl):

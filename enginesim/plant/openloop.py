@@ -4,6 +4,8 @@ durations through the injector map at the current rail pressure, and keeps each 
 setpoint with a PI on the FCVs. Not the reference ECS: no governor, no sequences."""
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
@@ -47,11 +49,10 @@ def fixed_fuel_control(params: PlantParams, ctrl: FixedFuel, state, inputs):
     integ = jnp.clip(ctrl.integ + ctrl.ki * err * dt, 0.0, 100.0)
     fcv = jnp.clip(integ + ctrl.kp * err, 0.0, 100.0)
     dur = _duration(params.inj, state.rail_p, ctrl.fuel_kg / params.n_inj, params.rail.density)
-    inputs = inputs.__class__(**{**inputs.__dict__,
-                                 "fcv_pct": jnp.full_like(inputs.fcv_pct, fcv[0]),
-                                 "inj_dur": jnp.broadcast_to(dur[:, None], inputs.inj_dur.shape)})
+    inputs = dataclasses.replace(inputs, fcv_pct=jnp.full_like(inputs.fcv_pct, fcv[0]),
+                                 inj_dur=jnp.broadcast_to(dur[:, None], inputs.inj_dur.shape))
     if params.pilot_rail is not None:
         pdur = _duration(params.pilot_inj, state.pilot_p, ctrl.pilot_kg / params.n_pilot, params.pilot_rail.density)
-        inputs = inputs.__class__(**{**inputs.__dict__, "pilot_fcv_pct": fcv[1],
-                                     "pil_dur": jnp.broadcast_to(pdur[:, None], inputs.pil_dur.shape)})
-    return ctrl.__class__(**{**ctrl.__dict__, "integ": integ}), inputs
+        inputs = dataclasses.replace(inputs, pilot_fcv_pct=fcv[1],
+                                     pil_dur=jnp.broadcast_to(pdur[:, None], inputs.pil_dur.shape))
+    return dataclasses.replace(ctrl, integ=integ), inputs

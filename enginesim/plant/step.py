@@ -137,7 +137,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     return PlantState(
         step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,
         ev_lift=act.lift1, heat_rate=heat1, load=load1, rail_p=rail_p, pilot_p=pilot_p,
-        relief=jnp.stack([relief, p_relief if params.pilot_rail is not None else 0.0 * relief]),
+        relief=jnp.stack([relief, p_relief]),
         inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
         gas_unburnt=unburnt, gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
         fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle)

@@ -16,33 +16,17 @@ import jax
 import jax.numpy as jnp
 
 import enginesim as es
-from enginesim import plant
+from enginesim.demo import fixed_fuel_program
 
 
 def measure(spec, batch, seconds, dt_s, dtype):
-    params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
-    scen = plant.scenario_params(spec, dt_s=dt_s, dtype=dtype)
-    state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm)
-    inputs = plant.nominal_inputs(spec, dtype=dtype)
-    ctrl = plant.fixed_fuel(spec, spec.rated_fuel_kg_per_cycle, dtype=dtype)
-    every = 10
-    n_rec = int(round(seconds / dt_s)) // every
-    if batch > 1:
-        scen, state, inputs, ctrl = (plant.stack([x] * batch) for x in (scen, state, inputs, ctrl))
-        fn = plant.run_chunk_batch
-    else:
-        fn = plant.run_chunk
-    args = (params, scen, state, inputs, ctrl)
-    kw = dict(n_records=n_rec, every=every, control=plant.fixed_fuel_control)
+    run = fixed_fuel_program(spec, seconds=seconds, dt_s=dt_s, batch=batch, dtype=dtype)
+    compile_s = run.compile_s
+    jax.block_until_ready(run.compiled(*run.args))  # warm-up, finished before timing
     t0 = time.perf_counter()
-    compiled = fn.lower(*args, **kw).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))  # warm-up, finished before timing
-    t0 = time.perf_counter()
-    out = compiled(*args)
-    jax.block_until_ready(out)
+    jax.block_until_ready(run.compiled(*run.args))
     run_s = time.perf_counter() - t0
-    steps = n_rec * every
+    steps = run.steps
     return dict(engine=spec.name, batch=batch, dt_s=dt_s, dtype=str(jnp.dtype(dtype)), steps=steps,
                 devices=1, device_kind=jax.devices()[0].device_kind, compile_s=round(compile_s, 3),
                 run_s=round(run_s, 3), scenario_steps_per_s=round(steps * batch / run_s),

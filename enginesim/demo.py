@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -79,6 +80,38 @@ class SteadyState:
         ])
 
 
+class Program(NamedTuple):
+    compiled: object        # the AOT-compiled chunk: compiled(*args) -> ((state, ctrl, inputs), records)
+    args: tuple
+    params: plant.PlantParams
+    every: int              # steps per record
+    steps: int
+    compile_s: float
+
+
+def fixed_fuel_program(spec: EngineSpec, *, seconds: float, dt_s: float = 1e-3, fuel_kg: float | None = None,
+                       mode: str = "diesel", batch: int = 1, dtype=jnp.float32) -> Program:
+    """The compiled fixed-fuel run the demo and the benchmarks time: warm at rated speed,
+    `batch` copies, one record every 10 ms, the compile timed apart from the run."""
+    rated = spec.rated_fuel_kg_per_cycle
+    gas = mode == "gas"
+    main = 0.0 if gas else (rated if fuel_kg is None else fuel_kg)
+    params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
+    scen = plant.scenario_params(spec, params)
+    state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm, gas=gas)
+    inputs = plant.nominal_inputs(spec, gas=gas, dtype=dtype)
+    ctrl = plant.fixed_fuel(spec, main, pilot_kg=0.01 * rated if gas else 0.0, dtype=dtype)
+    if batch > 1:
+        scen, state, inputs, ctrl = (plant.stack([x] * batch) for x in (scen, state, inputs, ctrl))
+    every = max(1, int(round(0.01 / dt_s)))
+    n_rec = int(round(seconds / dt_s)) // every
+    fn = plant.run_chunk_batch if batch > 1 else plant.run_chunk
+    args = (params, scen, state, inputs, ctrl)
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args, n_records=n_rec, every=every, control=plant.fixed_fuel_control).compile()
+    return Program(compiled, args, params, every, n_rec * every, time.perf_counter() - t0)
+
+
 def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
                  fuel_kg: float | None = None, mode: str = "diesel", batch: int = 1,
                  dtype=jnp.float32) -> SteadyState:
@@ -93,26 +126,11 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
         raise ValueError(f"mode: expected diesel or gas, got {mode!r}")
     if mode == "gas" and not spec.dual_fuel:
         raise ValueError(f"mode: {spec.name} is not a dual-fuel engine")
-    rated = spec.rated_fuel_kg_per_cycle
-    gas = mode == "gas"
-    main = 0.0 if gas else (rated if fuel_kg is None else fuel_kg)
-    params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
-    scen = plant.scenario_params(spec, dt_s=dt_s, dtype=dtype)
-    state = plant.init_state(params, speed_rpm=spec.engine.rated_speed_rpm, gas=gas)
-    inputs = plant.nominal_inputs(spec, gas=gas, dtype=dtype)
-    ctrl = plant.fixed_fuel(spec, main, pilot_kg=0.01 * rated if gas else 0.0, dtype=dtype)
-    if batch > 1:
-        scen, state, inputs, ctrl = (plant.stack([x] * batch) for x in (scen, state, inputs, ctrl))
-    every = max(1, int(round(0.01 / dt_s)))
-    n_rec = int(round(seconds / dt_s)) // every
-    fn = plant.run_chunk_batch if batch > 1 else plant.run_chunk
-    args = (params, scen, state, inputs, ctrl)
-    kw = dict(n_records=n_rec, every=every, control=plant.fixed_fuel_control)
+    run = fixed_fuel_program(spec, seconds=seconds, dt_s=dt_s, fuel_kg=fuel_kg, mode=mode,
+                             batch=batch, dtype=dtype)
+    params, every, compile_s = run.params, run.every, run.compile_s
     t0 = time.perf_counter()
-    compiled = fn.lower(*args, **kw).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    (final, _, final_inputs), rec = compiled(*args)
+    (final, _, final_inputs), rec = run.compiled(*run.args)
     jax.block_until_ready(final)
     run_s = time.perf_counter() - t0
     if batch > 1:
@@ -128,11 +146,11 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
     m_load = float(params.prop_k) * float(np.mean(omegas ** 2))
     p_brake = m_load * omega
     fuel = np.asarray(c.last_fuel, dtype=np.float64).sum(axis=0)          # main, pilot, gas
-    energy = float(np.sum(fuel * np.asarray(params.lhvs, dtype=np.float64)))
+    fuel_energy = fuel * np.asarray(params.lhvs, dtype=np.float64)
+    energy = float(np.sum(fuel_energy))
     lhv_d = float(params.lhvs[0])
     rails = np.asarray(rec.rail_p, dtype=np.float64)[-rev_samples:]
     heat = np.asarray(c.last_heat, dtype=np.float64).sum(axis=0)
-    fuel_energy = fuel * np.asarray(params.lhvs, dtype=np.float64)
     cycles_per_s = omega / (2 * math.pi)
     return SteadyState(
         engine=spec.name, mode=mode, dt_s=dt_s, batch=batch,
@@ -153,5 +171,5 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
         torque_ind_knm=m_ind / 1e3, torque_fric_knm=float(params.fric_torque) / 1e3,
         torque_load_knm=m_load / 1e3,
         scav_p_bar=float(jnp.interp(final.load, params.rec_load, params.rec_p_scav)) / BAR,
-        compile_s=compile_s, run_s=run_s, steps=n_rec * every,
+        compile_s=compile_s, run_s=run_s, steps=run.steps,
     )

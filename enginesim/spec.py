@@ -17,7 +17,6 @@ import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
-from pathlib import Path
 
 
 class EngineFileError(ValueError):
@@ -202,6 +201,9 @@ class Feedback:
     tc_speed_rpm: tuple[float, ...] = _num("rpm", 0, 40000, length="receivers.load_pct")
 
 
+# Feedback signal groups: the Characteristic fields of [feedback], in this order.
+FEEDBACK_GROUPS = ("ev_pos", "gav_pos", "lube", "servo_oil", "scav", "exh_rec", "tc_speed", "exh_temp")
+
 SIGNALS_ENGINE = ("speed_rpm", "crank_deg", "rail_p_bar", "pilot_rail_p_bar", "gas_p_bar",
                   "scav_p_bar", "exh_rec_p_bar", "tc_speed_rpm", "servo_oil_p_bar")
 SIGNALS_CYLINDER = ("p_cyl_bar", "ev_pos_pct", "gav_pos_pct", "lube_p_bar", "exh_t_c")
@@ -287,16 +289,16 @@ class EngineSpec:
     def dual_fuel(self) -> bool:
         return self.engine.fuel == "dual-fuel"
 
+    def sensor_channels(self) -> list[tuple[Sensor, int | None]]:
+        """(sensor, cylinder index or None) for every sensor channel: per-cylinder sensors
+        expand to one channel per cylinder."""
+        return [(s, i) for s in self.sensors
+                for i in (range(self.n_cyl) if s.signal in SIGNALS_CYLINDER else [None])]
+
     @property
     def sensor_names(self) -> tuple[str, ...]:
-        """Every sensor channel, per-cylinder sensors expanded to `<name>_<i>`."""
-        out = []
-        for s in self.sensors:
-            if s.signal in SIGNALS_CYLINDER:
-                out += [f"{s.name}_{i + 1}" for i in range(self.n_cyl)]
-            else:
-                out.append(s.name)
-        return tuple(out)
+        """Every sensor channel's name, per-cylinder ones as `<name>_<i>` (1-based)."""
+        return tuple(s.name if i is None else f"{s.name}_{i + 1}" for s, i in self.sensor_channels())
 
     @property
     def name(self) -> str:
@@ -473,6 +475,11 @@ def _check_consistency(s: EngineSpec) -> None:
         raise ValueError("pilot.injectors.per_cylinder: at most 3 pilot injectors per cylinder")
     if s.gas_admission and s.gas_admission.nominal_p_bar > s.gas_admission.max_supply_p_bar:
         raise ValueError("gas_admission.nominal_p_bar: above max_supply_p_bar")
+    fb = s.feedback
+    for group in FEEDBACK_GROUPS:
+        if getattr(fb, group).dead_time_ms > fb.max_dead_time_ms:
+            raise ValueError(f"feedback.{group}.dead_time_ms: above feedback.max_dead_time_ms "
+                             f"({fb.max_dead_time_ms} ms)")
     names = s.sensor_names
     if len(set(names)) != len(names):
         dup = sorted(n for n in set(names) if names.count(n) > 1)[0]

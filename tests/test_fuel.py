@@ -10,7 +10,7 @@ from jax import lax
 
 from enginesim import plant
 from enginesim.plant import fuel
-from enginesim.plant.params import BAR, DEG
+from enginesim.plant.params import BAR
 
 from helpers import replace, run
 

@@ -8,7 +8,7 @@ import pytest
 
 from enginesim import plant
 from enginesim.plant.mechanics import induced_torque
-from enginesim.plant.params import DEG, RPM
+from enginesim.plant.params import RPM
 
 from helpers import frozen_receivers, internal_energy, replace, run
 
@@ -123,7 +123,7 @@ def scenarios(x62, params):
              (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),))]
     st = [plant.init_state(params, crank_deg=a, speed_rpm=n) for a, n, _, _, _ in cases]
     ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, dtype=dt) for _, _, d, sa, _ in cases]
-    sc = [plant.scenario_params(x62, seed=k, faults=f, dtype=dt) for k, (_, _, _, _, f) in enumerate(cases)]
+    sc = [plant.scenario_params(x62, params, seed=k, faults=f) for k, (_, _, _, _, f) in enumerate(cases)]
     return st, ip, sc
 
 
@@ -168,6 +168,14 @@ def test_dt_convergence_1ms_within_2pct_of_0p1ms(x62):
         np.testing.assert_allclose(c.last_fuel[:, 0], x62.rated_fuel_kg_per_cycle, rtol=0.01)
 
 
+def test_first_reported_cycle_holds_one_injection(x62):
+    """A start begins mid-cycle: the fuel of that partial cycle must not be added to the
+    first complete cycle (every cylinder completes one within 1.5 s at 97 rpm)."""
+    final, _ = fixed_fuel_run(x62, 1500, hold=True)
+    assert np.all(final.cycle.cycles >= 1)
+    np.testing.assert_allclose(final.cycle.last_fuel[:, 0], x62.rated_fuel_kg_per_cycle, rtol=0.05)
+
+
 def test_float32_matches_float64_over_600s(x62):
     runs = {}
     for dt in ("float32", "float64"):
@@ -178,7 +186,7 @@ def test_float32_matches_float64_over_600s(x62):
 
 
 def test_float32_state_stays_float32(params32, x62):
-    s = jax.jit(plant.step)(params32, plant.scenario_params(x62), plant.init_state(params32, speed_rpm=50.0),
+    s = jax.jit(plant.step)(params32, plant.scenario_params(x62, params32), plant.init_state(params32, speed_rpm=50.0),
                             plant.nominal_inputs(x62, inj_dur_s=0.02))
     for leaf in jax.tree.leaves(s):
         assert leaf.dtype in (jnp.float32, jnp.int32), leaf.dtype

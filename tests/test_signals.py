@@ -38,7 +38,7 @@ def step_response(params, scen, amplitude, n):
 @pytest.mark.parametrize("group", plant.FEEDBACK_GROUPS)
 def test_feedback_shows_its_dead_time_and_time_constant(params64, x62, group):
     over = {group: {"dead_time_ms": 12.0, "lag_ms": 30.0, "rate_per_s": 0.0}}
-    scen = plant.scenario_params(x62, feedback=over, dtype="float64")
+    scen = plant.scenario_params(x62, params64, feedback=over)
     y = np.asarray(step_response(params64, scen, 1.0, n=200))
     ch = np.flatnonzero(channel_groups(x62.n_cyl) == plant.FEEDBACK_GROUPS.index(group))[0]
     y = y[:, ch]
@@ -52,7 +52,7 @@ def test_feedback_shows_its_dead_time_and_time_constant(params64, x62, group):
 
 
 def test_feedback_rate_limit_and_file_defaults(params64, x62):
-    scen = plant.scenario_params(x62, dtype="float64")            # the engine file's values
+    scen = plant.scenario_params(x62, params64)            # the engine file's values
     y = np.asarray(step_response(params64, scen, 1e4, n=400))
     groups = channel_groups(x62.n_cyl)
     tc = np.flatnonzero(groups == plant.FEEDBACK_GROUPS.index("tc_speed"))[0]
@@ -104,7 +104,7 @@ def cases(params):
 @pytest.fixture(scope="module")
 def batch(x62, params32):
     names = list(cases(params32))
-    scen = plant.stack([plant.scenario_params(x62, **{"seed": 1, "noise_scale": 0.0, **kw})
+    scen = plant.stack([plant.scenario_params(x62, params32, **{"seed": 1, "noise_scale": 0.0, **kw})
                         for kw in cases(params32).values()])
     state = plant.init_state(params32, speed_rpm=97.0)
     inputs = plant.nominal_inputs(x62, inj_dur_s=0.030, fcv_pct=40.0, hold_speed=True)

@@ -65,6 +65,9 @@ BAD = [
      "mechanics.friction_mep_standstill_bar"),
     (_edit(r"^cylinder_ccm = .*$", "cylinder_ccm = [1, 2, 3, 4, 5, 9]"), "ccm.cylinder_ccm: CCM 9 does not exist"),
     (_edit(r"^rated_speed_rpm = .*$", "rated_speed_rpm = nan"), "engine.rated_speed_rpm: must be finite"),
+    (_edit(r"^max_dead_time_ms = .*$", "max_dead_time_ms = 4.0"),
+     "feedback.ev_pos.dead_time_ms: above feedback.max_dead_time_ms"),
+    (_edit(r"^\[\[sensor\]\]\nname = \"speed_b\"", '[[sensor]]\nname = "speed_a"'), "duplicate sensor name 'speed_a'"),
 ]
 
 

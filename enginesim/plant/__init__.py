@@ -7,7 +7,8 @@ from .inputs import PlantInputs, nominal_inputs
 from .openloop import FixedFuel, fixed_fuel, fixed_fuel_control
 from .params import PlantParams, make_params
 from .rollout import Rollout, rollout, run_chunk, run_chunk_batch, stack
-from .scenario import FEEDBACK_GROUPS, ScenarioParams, scenario_params
+from ..spec import FEEDBACK_GROUPS
+from .scenario import ScenarioParams, scenario_params
 from .signals import cylinder_pressure, signals
 from .state import CycleEval, PlantState, init_state
 from .step import step

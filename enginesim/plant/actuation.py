@@ -90,9 +90,8 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultSlots, t, loc
             lift0, gav0) -> Actuation:
     """The HIL I/O boundary: commands and faults become actuator states. local0 (C,) local
     crank angle at the start of the step, dphi its advance (rad)."""
-    n_ccm = params.n_ccm_mask.shape[0]
-    n_act = params.act_layout[-1][1] + params.act_layout[-1][2]
-    dead_ccm, _ = active(faults, t, flt.CCM_DROPOUT, n_ccm)
+    n_act = params.n_act
+    dead_ccm, _ = active(faults, t, flt.CCM_DROPOUT, params.n_ccm)
     alive_ccm = ~dead_ccm
     stuck, stuck_v = active(faults, t, flt.ACT_STUCK, n_act)
     open_c, _ = active(faults, t, flt.ACT_OPEN_CIRCUIT, n_act)

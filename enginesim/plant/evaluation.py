@@ -27,16 +27,16 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
     done = (dphi > 0.0) & (rel1 < rel0)
     # The first BDC after the start only starts counting: that cycle began mid-way.
     latch = done & (ce.cycles >= 0)
-    d3 = latch[:, None]
+    reset, keep = done[:, None], latch[:, None]
     z = jnp.zeros_like(work)
     return CycleEval(
         p_prev=p1, work=jnp.where(done, z, work), pmax=jnp.where(done, z, pmax),
-        pmax_angle=jnp.where(done, z, pmax_angle), fuel=jnp.where(d3, 0.0, fuel_acc),
-        heat=jnp.where(d3, 0.0, heat_acc), exh_mt=jnp.where(done, z, exh_mt), exh_m=jnp.where(done, z, exh_m),
+        pmax_angle=jnp.where(done, z, pmax_angle), fuel=jnp.where(reset, 0.0, fuel_acc),
+        heat=jnp.where(reset, 0.0, heat_acc), exh_mt=jnp.where(done, z, exh_mt), exh_m=jnp.where(done, z, exh_m),
         last_imep=jnp.where(latch, work / params.swept_volume, ce.last_imep),
         last_pmax=jnp.where(latch, pmax, ce.last_pmax),
         last_pmax_angle=jnp.where(latch, pmax_angle, ce.last_pmax_angle),
-        last_fuel=jnp.where(d3, fuel_acc, ce.last_fuel), last_heat=jnp.where(d3, heat_acc, ce.last_heat),
+        last_fuel=jnp.where(keep, fuel_acc, ce.last_fuel), last_heat=jnp.where(keep, heat_acc, ce.last_heat),
         last_exh_t=jnp.where(latch & (exh_m > 1e-6), exh_mt / jnp.maximum(exh_m, 1e-12), ce.last_exh_t),
         cycles=ce.cycles + done.astype(ce.cycles.dtype),
     )

@@ -25,8 +25,6 @@ PUMP_FAILURE = 10        # target: fuel pump; no delivery
 GAS_TRIP = 11            # gas supply trip: GVU shuts off, vents and purges with inert gas
 LOAD_SCALE = 12          # propeller torque multiplied by value (load step, emergence)
 
-NAMES = {v: k for k, v in dict(globals()).items() if k.isupper() and isinstance(v, int)}
-
 
 @pytree_dataclass
 class FaultSlots:
@@ -49,11 +47,16 @@ def fault_slots(faults=(), n_slots: int = 8, dtype=jnp.float32) -> FaultSlots:
                       value=jnp.asarray(cols[4], dtype))
 
 
+def hits(f: FaultSlots, t, kind: int, n: int):
+    """(F, n) bool: slot k is an active fault of this kind on target j at time t."""
+    on = (f.kind == kind) & (t >= f.t_on) & (t < f.t_off)
+    return on[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])
+
+
 def active(f: FaultSlots, t, kind: int, n: int):
     """(mask (n,), value (n,)): which of n targets have an active fault of this kind, and
     its value (the last slot wins where two overlap)."""
-    on = (f.kind == kind) & (t >= f.t_on) & (t < f.t_off)                     # (F,)
-    hit = on[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])         # (F, n)
+    hit = hits(f, t, kind, n)
     mask = jnp.any(hit, axis=0)
     last = jnp.max(jnp.where(hit, jnp.arange(hit.shape[0])[:, None], -1), axis=0)
     value = jnp.where(mask, f.value[jnp.clip(last, 0)], 0.0)

@@ -6,34 +6,39 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .params import PlantParams
-from .scenario import FEEDBACK_GROUPS, ScenarioParams
+from ..spec import FEEDBACK_GROUPS
 
-LUBE = FEEDBACK_GROUPS.index("lube")
+# Channel layout: (group, channels per engine: "C" = one per cylinder, else a count).
+LAYOUT = (("ev_pos", "C"), ("gav_pos", "C"), ("lube", "C"), ("servo_oil", 1), ("scav", 1),
+          ("exh_rec", 1), ("tc_speed", 1), ("exh_temp", "C"))
+assert tuple(name for name, _ in LAYOUT) == FEEDBACK_GROUPS
+
+
+def channel_slices(n_cyl: int) -> dict[str, slice]:
+    """Where each group's channels sit in the feedback vector."""
+    out, start = {}, 0
+    for name, n in LAYOUT:
+        n = n_cyl if n == "C" else n
+        out[name] = slice(start, start + n)
+        start += n
+    return out
 
 
 def channel_groups(n_cyl: int) -> np.ndarray:
-    """Group of each feedback channel: ev_pos, gav_pos, lube (C each), servo_oil, scav,
-    exh_rec, tc_speed (1 each), exh_temp (C)."""
-    return np.array([0] * n_cyl + [1] * n_cyl + [2] * n_cyl + [3, 4, 5, 6] + [7] * n_cyl, np.int32)
+    """Group index (FEEDBACK_GROUPS order) of each feedback channel."""
+    return np.concatenate([np.full(sl.stop - sl.start, k, np.int32)
+                           for k, sl in enumerate(channel_slices(n_cyl).values())])
 
 
-def feedback_step(params: PlantParams, scen: ScenarioParams, ring, out, step, raw):
+def feedback_step(params, scen, ring, out, step, raw):
     """ring (D, N), out (N,), raw (N,) this step's undelayed values. Returns (ring, out).
 
     Before a channel has `delay` steps of history it reads the first raw value, and the
     first step starts every output at its raw value (a warm start, not a ramp from zero)."""
-    groups = channel_groups(params.n_cyl)
     d = params.ring
-    slot = jnp.mod(step, d)
-    ring = ring.at[slot].set(raw)
-    delay = scen.fb_delay[groups]
-    delayed = ring[jnp.mod(jnp.maximum(step - delay, 0), d), jnp.arange(raw.shape[0])]
-    tau = scen.fb_tau[groups]
-    # Lubrication pulses rise with the group's lag and decay with their own fall time.
-    tau = jnp.where((groups == LUBE) & (delayed < out), params.lube_fall_tau, tau)
-    a = jnp.where(tau > 0.0, 1.0 - jnp.exp(-params.dt_s / jnp.maximum(tau, 1e-12)), 1.0)
+    ring = ring.at[jnp.mod(step, d)].set(raw)
+    delayed = ring[jnp.mod(jnp.maximum(step - scen.fb_delay, 0), d), jnp.arange(raw.shape[0])]
+    a = jnp.where(delayed < out, scen.fb_fall, scen.fb_rise)
     lagged = out + a * (delayed - out)
-    rate = scen.fb_rate[groups] * params.dt_s
-    limited = jnp.where(rate > 0.0, out + jnp.clip(lagged - out, -rate, rate), lagged)
+    limited = jnp.where(scen.fb_step > 0.0, out + jnp.clip(lagged - out, -scen.fb_step, scen.fb_step), lagged)
     return ring, jnp.where(step == 0, raw, limited)

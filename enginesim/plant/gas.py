@@ -14,12 +14,12 @@ P_AMBIENT = 1.013 * BAR
 def gvu_step(gp: GasParams, p_gas, quality, enable, p_set, tripped, dt):
     """Supply pressure ramps to its setpoint while gas is enabled and not tripped, else it
     vents to ambient and the line is purged with inert gas (quality 0: no heating value);
-    after a purge, fuel gas flushes the inert gas out with time constant `flush_tau`.
+    after a purge, fuel gas flushes the inert gas out (first order, `flush_alpha` per step).
     Returns (p_gas, quality)."""
     on = (enable > 0.5) & ~tripped
     target = jnp.where(on, jnp.clip(p_set, P_AMBIENT, gp.max_p), P_AMBIENT)
     p1 = p_gas + jnp.clip(target - p_gas, -gp.vent * dt, gp.ramp * dt)
-    q1 = jnp.where(on, quality + (1.0 - quality) * (1.0 - jnp.exp(-dt / gp.flush_tau)), 0.0)
+    q1 = jnp.where(on, quality + (1.0 - quality) * gp.flush_alpha, 0.0)
     return p1, q1
 
 

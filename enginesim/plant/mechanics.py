@@ -26,7 +26,6 @@ def advance_speed(params: PlantParams, omega, m_ind, inputs: PlantInputs, load_m
     holds up to the sticking value and never exceeds the driving torque (the paper's
     min(M_fric, M_ind) rule), so friction alone cannot move a resting crank. A step whose
     friction and load would reverse the crank ends at rest instead.
-    Returns (omega1, m_fric, m_load).
     """
     m_load = load_torque(params, omega, inputs.load_scale * load_mult)
     m_ext = m_ind + m_load
@@ -36,5 +35,4 @@ def advance_speed(params: PlantParams, omega, m_ind, inputs: PlantInputs, load_m
     m_fric = jnp.where(moving, m_fric_run, m_fric_rest)
     omega1 = omega + params.dt_s * (m_ext + m_fric) / params.inertia
     omega1 = jnp.where(moving & (omega1 * omega < 0.0), 0.0, omega1)
-    omega1 = jnp.where(inputs.hold_speed > 0.5, omega, omega1)
-    return omega1, m_fric, m_load
+    return jnp.where(inputs.hold_speed > 0.5, omega, omega1)

@@ -1,7 +1,8 @@
 """PlantParams: the engine as a pytree of SI arrays, built once from an EngineSpec.
 
-Only `n_cyl` is structure (static); every other field is an array leaf, so params of two
-engines with the same cylinder count share one compiled program.
+Structure is static (counts, the feedback ring length, the actuator channel layout, the
+sensor names, and whether the engine has a pilot rail and gas admission); everything else
+is an array leaf. Engines with the same structure share one compiled program.
 """
 from __future__ import annotations
 
@@ -48,21 +49,21 @@ class InjectorParams:
 
 @pytree_dataclass
 class GasParams:
-    lhv: jnp.ndarray
     gas_r: jnp.ndarray
     supply_t: jnp.ndarray
     max_p: jnp.ndarray
     nominal_p: jnp.ndarray
     ramp: jnp.ndarray               # Pa/s
     vent: jnp.ndarray               # Pa/s
-    flush_tau: jnp.ndarray          # s
+    flush_alpha: jnp.ndarray        # per step, first-order flush of inert gas
     cda: jnp.ndarray                # m2 at full opening
     open_rate: jnp.ndarray          # 1/s (position 0..1)
     close_rate: jnp.ndarray
     burn_angle: jnp.ndarray         # rad
 
 
-@pytree_dataclass(static=("n_cyl", "n_inj", "n_pilot", "n_pumps", "ring", "act_layout", "sensor_names"))
+@pytree_dataclass(static=("n_cyl", "n_inj", "n_pilot", "n_pumps", "n_ccm", "n_act", "ring", "act_layout",
+                          "sensor_names"))
 class PlantParams:
     """All lengths m, areas m2, volumes m3, pressures Pa, temperatures K, angles rad.
 
@@ -74,6 +75,8 @@ class PlantParams:
     n_inj: int
     n_pilot: int                    # 0 for diesel engines
     n_pumps: int
+    n_ccm: int
+    n_act: int                      # actuator channels
     ring: int                       # dead-time buffer length in steps
     act_layout: tuple               # ((group, offset, count), ...) actuator channels
     sensor_names: tuple
@@ -118,30 +121,30 @@ class PlantParams:
     rec_t_scav: jnp.ndarray         # (K,)
     rec_p_exh: jnp.ndarray          # (K,)
     rec_t_exh: jnp.ndarray          # (K,)
-    rec_tau: jnp.ndarray            # s
+    rec_alpha: jnp.ndarray          # per step, first-order lag of the load (turbocharger)
     # fuel systems
     rail: RailParams
     inj: InjectorParams
     pilot_rail: RailParams | None
     pilot_inj: InjectorParams | None
     gas: GasParams | None
-    hr_taus: jnp.ndarray            # (3,) PT1 of main, pilot, gas heat release
+    hr_alpha: jnp.ndarray           # (3,) per step, PT1 of main, pilot, gas heat release
     lhvs: jnp.ndarray               # (3,) J/kg
     rated_omega: jnp.ndarray
     # control modules (0-based)
     cylinder_ccm: jnp.ndarray       # (C,) int32
     pump_ccm: jnp.ndarray           # (P,) int32
     servo_ccm: jnp.ndarray          # (n,) int32
-    n_ccm_mask: jnp.ndarray         # (n_ccm,) ones, gives the CCM count a shape
     # feedback
     lube_peak: jnp.ndarray          # bar
-    lube_fall_tau: jnp.ndarray      # s
     servo_bar: jnp.ndarray
     tc_table: jnp.ndarray           # (K,) rpm
     # sensors
     sensor_src: jnp.ndarray         # (S,) int32 index into the signal bank
-    sensor_lo: jnp.ndarray          # (S,)
-    sensor_hi: jnp.ndarray          # (S,)
+    sensor_min: jnp.ndarray         # (S,) reading at 0 mA (loop saturation, a lost sensor)
+    sensor_max: jnp.ndarray         # (S,) reading at 24 mA
+    valid_lo: jnp.ndarray           # (S,) readings outside 3.8-20.5 mA are flagged invalid
+    valid_hi: jnp.ndarray
     p_cyl_sensor: jnp.ndarray       # (C,) int32 sensor index of each cylinder pressure
 
 
@@ -163,7 +166,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
     """SI params for one engine. dtype float32 (default) or float64."""
     dtype = jnp.dtype(dtype)
     g, sp, ev, sa, gas = spec.geometry, spec.scavenge_ports, spec.exhaust_valve, spec.start_air, spec.gas
-    comb, mech, rec = spec.combustion, spec.mechanics, spec.receivers
+    mech, rec = spec.mechanics, spec.receivers
     bore = g.bore_mm / 1e3
     r = g.stroke_mm / 2e3
     area = math.pi / 4 * bore ** 2
@@ -199,7 +202,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         rec_t_scav=np.asarray(rec.scavenge_t_c) + T0_C,
         rec_p_exh=np.asarray(rec.exhaust_p_bar) * BAR,
         rec_t_exh=np.asarray(rec.exhaust_t_c) + T0_C,
-        rec_tau=rec.response_time_s,
+        rec_alpha=1.0 - math.exp(-dt_s / rec.response_time_s),
     )
     f = lambda v: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
     i32 = lambda v: jnp.asarray(np.asarray(v), dtype=jnp.int32)
@@ -218,20 +221,17 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         layout.append((group, offset, count))
         offset += count
     bank = signal_bank_index(spec)
-    src, lo, hi, pcyl = [], [], [], []
-    for sen in spec.sensors:
-        per_cyl = sen.signal in SIGNALS_CYLINDER
-        for i in range(g.cylinders if per_cyl else 1):
-            if sen.signal == "p_cyl_bar" and len(pcyl) < g.cylinders:
-                pcyl.append(len(src))
-            src.append(bank[sen.signal] + i)
-            lo.append(sen.lo)
-            hi.append(sen.hi)
+    channels = spec.sensor_channels()
+    src = [bank[sen.signal] + (i or 0) for sen, i in channels]
+    pcyl = [k for k, (sen, _) in enumerate(channels) if sen.signal == "p_cyl_bar"][:g.cylinders]
+    lo = np.array([sen.lo for sen, _ in channels])
+    span = np.array([sen.hi for sen, _ in channels]) - lo
     fb = spec.feedback
     cm = spec.combustion
     return PlantParams(
         n_cyl=g.cylinders, n_inj=spec.injectors.per_cylinder,
-        n_pilot=pil.injectors.per_cylinder if pil else 0, n_pumps=fp.count,
+        n_pilot=pil.injectors.per_cylinder if pil else 0, n_pumps=fp.count, n_ccm=spec.ccm.count,
+        n_act=offset,
         ring=int(math.ceil(fb.max_dead_time_ms / 1e3 / dt_s)) + 1, act_layout=tuple(layout),
         sensor_names=spec.sensor_names,
         **{k_: f(v) for k_, v in values.items()},
@@ -239,25 +239,25 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         pilot_rail=_rail(pil.rail, [pil.pump.vmax_l_per_min / 6e4], pil.pump, f) if pil else None,
         pilot_inj=_injector(pil.injectors, f) if pil else None,
         gas=GasParams(
-            lhv=f(gas.lhv_mj_per_kg * 1e6), gas_r=f(gas.gas_constant_j_per_kg_k),
+            gas_r=f(gas.gas_constant_j_per_kg_k),
             supply_t=f(gas.supply_temperature_c + T0_C), max_p=f(gas.max_supply_p_bar * BAR),
             nominal_p=f(gas.nominal_p_bar * BAR), ramp=f(gas.ramp_bar_per_s * BAR),
-            vent=f(gas.vent_bar_per_s * BAR), flush_tau=f(gas.purge_flush_s),
+            vent=f(gas.vent_bar_per_s * BAR), flush_alpha=f(1.0 - math.exp(-dt_s / gas.purge_flush_s)),
             cda=f(gas.flow_coefficient * math.pi / 4 * (gas.valve_diameter_mm / 1e3) ** 2),
             open_rate=f(1e3 / gas.opening_time_ms), close_rate=f(1e3 / gas.closing_time_ms),
             burn_angle=f(gas.burn_duration_deg * DEG)) if gas else None,
-        hr_taus=f([cm.heat_release_lag_ms / 1e3, (pil.heat_release_lag_ms if pil else 1.0) / 1e3,
-                   (gas.heat_release_lag_ms if gas else 1.0) / 1e3]),
+        hr_alpha=f(1.0 - np.exp(-dt_s / (np.array([cm.heat_release_lag_ms, pil.heat_release_lag_ms if pil else 1.0,
+                                                   gas.heat_release_lag_ms if gas else 1.0]) / 1e3))),
         lhvs=f([cm.lhv_diesel_mj_per_kg * 1e6, cm.lhv_diesel_mj_per_kg * 1e6,
                 (gas.lhv_mj_per_kg if gas else 0.0) * 1e6]),
         rated_omega=f(spec.engine.rated_speed_rpm * RPM),
         cylinder_ccm=i32(np.asarray(spec.ccm.cylinder_ccm) - 1),
         pump_ccm=i32(np.asarray(spec.ccm.fuel_pump_fcv_ccm) - 1),
         servo_ccm=i32(np.asarray(spec.ccm.servo_oil_control_ccm) - 1),
-        n_ccm_mask=f(np.ones(spec.ccm.count)),
-        lube_peak=f(fb.lube_peak_bar), lube_fall_tau=f(fb.lube_fall_ms / 1e3),
+        lube_peak=f(fb.lube_peak_bar),
         servo_bar=f(fb.servo_oil_bar), tc_table=f(fb.tc_speed_rpm),
-        sensor_src=i32(src), sensor_lo=f(lo), sensor_hi=f(hi), p_cyl_sensor=i32(pcyl),
+        sensor_src=i32(src), sensor_min=f(lo - 0.25 * span), sensor_max=f(lo + 1.25 * span),
+        valid_lo=f(lo - 0.0125 * span), valid_hi=f(lo + 1.03125 * span), p_cyl_sensor=i32(pcyl),
     )
 
 

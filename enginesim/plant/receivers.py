@@ -15,5 +15,4 @@ def boundary(params: PlantParams, load):
 
 def lag_load(params: PlantParams, load, indicated_power):
     """First-order lag of indicated power / rated power: the turbocharger's response."""
-    a = 1.0 - jnp.exp(-params.dt_s / params.rec_tau)
-    return load + a * (indicated_power / params.rated_power - load)
+    return load + params.rec_alpha * (indicated_power / params.rated_power - load)

@@ -2,51 +2,65 @@
 feedback characteristics, sensor noise, faults and the noise seed. Batched like the state."""
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from ..spec import SIGNALS_CYLINDER, EngineSpec
+from ..spec import FEEDBACK_GROUPS, EngineSpec
 from .faults import FaultSlots, fault_slots
-
-FEEDBACK_GROUPS = ("ev_pos", "gav_pos", "lube", "servo_oil", "scav", "exh_rec", "tc_speed", "exh_temp")
+from .feedback import channel_groups
+from .params import PlantParams
 
 
 @pytree_dataclass
 class ScenarioParams:
-    """Shapes: G = len(FEEDBACK_GROUPS), S = sensors."""
+    """Shapes: N = feedback channels (`feedback.channel_groups`), S = sensors. The feedback
+    characteristics are stored per channel as step coefficients, computed once here."""
     seed: jnp.ndarray            # uint32
-    fb_delay: jnp.ndarray        # (G,) int32 dead time in steps
-    fb_tau: jnp.ndarray          # (G,) s, first-order lag (0 = none)
-    fb_rate: jnp.ndarray         # (G,) signal unit per s (0 = no limit)
+    fb_delay: jnp.ndarray        # (N,) int32 dead time in steps
+    fb_rise: jnp.ndarray         # (N,) lag coefficient 1 - exp(-dt/tau) while rising (1 = no lag)
+    fb_fall: jnp.ndarray         # (N,) the same while falling (lubrication: its own fall time)
+    fb_step: jnp.ndarray         # (N,) rate limit x dt, signal unit per step (0 = no limit)
     sensor_noise: jnp.ndarray    # (S,) standard deviation, signal unit
     faults: FaultSlots
 
 
-def scenario_params(spec: EngineSpec, *, dt_s: float = 1e-3, seed: int = 0, faults=(),
-                    n_slots: int = 8, feedback: dict | None = None, noise_scale: float = 1.0,
-                    dtype=jnp.float32) -> ScenarioParams:
-    """Defaults from the engine file. `feedback` overrides characteristics per group, e.g.
-    {"ev_pos": {"dead_time_ms": 8.0}}; `noise_scale` scales every sensor's noise."""
+def _lag(tau_s: float, dt_s: float) -> float:
+    return 1.0 - math.exp(-dt_s / tau_s) if tau_s > 0 else 1.0
+
+
+def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, faults=(),
+                    n_slots: int = 8, feedback: dict | None = None,
+                    noise_scale: float = 1.0) -> ScenarioParams:
+    """Defaults from the engine file, for the params' step and dtype. `feedback` overrides
+    characteristics per group, e.g. {"ev_pos": {"dead_time_ms": 8.0}}; `noise_scale` scales
+    every sensor's noise."""
     fb = spec.feedback
+    dt = float(params.dt_s)
+    dtype = params.dt_s.dtype
     over = feedback or {}
     unknown = set(over) - set(FEEDBACK_GROUPS)
     if unknown:
         raise ValueError(f"feedback: unknown signal group {sorted(unknown)[0]!r}")
-    delay, tau, rate = [], [], []
+    delay, rise, fall, step = [], [], [], []
     for g in FEEDBACK_GROUPS:
         c = getattr(fb, g)
         o = over.get(g, {})
         dead = o.get("dead_time_ms", c.dead_time_ms)
         if not 0 <= dead <= fb.max_dead_time_ms:
             raise ValueError(f"feedback.{g}.dead_time_ms: {dead} outside 0-{fb.max_dead_time_ms} ms")
-        delay.append(int(round(dead / 1e3 / dt_s)))
-        tau.append(o.get("lag_ms", c.lag_ms) / 1e3)
-        rate.append(o.get("rate_per_s", c.rate_per_s))
-    noise = []
-    for s in spec.sensors:
-        noise += [s.noise * noise_scale] * (spec.n_cyl if s.signal in SIGNALS_CYLINDER else 1)
+        delay.append(min(int(round(dead / 1e3 / dt)), params.ring - 1))
+        rise.append(_lag(o.get("lag_ms", c.lag_ms) / 1e3, dt))
+        # Lubrication pulses rise with the group's lag and decay with their own fall time.
+        fall.append(_lag(fb.lube_fall_ms / 1e3, dt) if g == "lube" else rise[-1])
+        step.append(o.get("rate_per_s", c.rate_per_s) * dt)
+    groups = channel_groups(spec.n_cyl)
+    pick = lambda xs: np.asarray(xs)[groups]
+    noise = [s.noise * noise_scale for s, _ in spec.sensor_channels()]
     return ScenarioParams(
-        seed=jnp.asarray(np.uint32(seed % 2 ** 32)), fb_delay=jnp.asarray(delay, jnp.int32),
-        fb_tau=jnp.asarray(tau, dtype), fb_rate=jnp.asarray(rate, dtype),
-        sensor_noise=jnp.asarray(noise, dtype), faults=fault_slots(faults, n_slots, dtype))
+        seed=jnp.asarray(np.uint32(seed % 2 ** 32)), fb_delay=jnp.asarray(pick(delay), jnp.int32),
+        fb_rise=jnp.asarray(pick(rise), dtype), fb_fall=jnp.asarray(pick(fall), dtype),
+        fb_step=jnp.asarray(pick(step), dtype), sensor_noise=jnp.asarray(noise, dtype),
+        faults=fault_slots(faults, n_slots, dtype))

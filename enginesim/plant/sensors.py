@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import faults as flt
-from .faults import FaultSlots, active
+from .faults import FaultSlots, active, hits
 from .params import PlantParams
 from .scenario import ScenarioParams
 
@@ -36,22 +36,18 @@ def sense(params: PlantParams, scen: ScenarioParams, t, step, bank, held):
     f: FaultSlots = scen.faults
     n = params.sensor_src.shape[0]
     value = bank[params.sensor_src]
-    lo, hi = params.sensor_lo, params.sensor_hi
     loss, _ = active(f, t, flt.SENSOR_LOSS, n)
     stuck, _ = active(f, t, flt.SENSOR_STUCK, n)
     _, offset = active(f, t, flt.SENSOR_OFFSET, n)
     _, extra_noise = active(f, t, flt.SENSOR_NOISE, n)
     # drift: value x (t - t_on), summed over active drift slots
-    on = (f.kind == flt.SENSOR_DRIFT) & (t >= f.t_on) & (t < f.t_off)
-    hit = on[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])
-    drift = jnp.sum(jnp.where(hit, (f.value * (t - f.t_on))[:, None], 0.0), axis=0)
+    drift = jnp.sum(jnp.where(hits(f, t, flt.SENSOR_DRIFT, n), (f.value * (t - f.t_on))[:, None], 0.0), axis=0)
     z = normal(scen.seed, step, n, value.dtype)
     reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
     reading = jnp.where(stuck, held, reading)
     # The 4-20 mA loop in engineering units (no round trip through mA, which would only add
     # rounding): the loop saturates at 0 and 24 mA, the ECS flags readings outside
     # 3.8-20.5 mA, and a lost sensor reads 0 mA.
-    span = hi - lo
-    sensed = jnp.where(loss, lo - 0.25 * span, jnp.clip(reading, lo - 0.25 * span, lo + 1.25 * span))
-    valid = (~loss & (reading >= lo - 0.0125 * span) & (reading <= lo + 1.03125 * span)).astype(value.dtype)
+    sensed = jnp.where(loss, params.sensor_min, jnp.clip(reading, params.sensor_min, params.sensor_max))
+    valid = (~loss & (reading >= params.valid_lo) & (reading <= params.valid_hi)).astype(value.dtype)
     return sensed, valid, reading

@@ -6,6 +6,7 @@ import math
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
+from .feedback import channel_groups
 from .fuel import IDLE
 from .gas import P_AMBIENT
 from .kinematics import piston
@@ -76,10 +77,6 @@ class PlantState:
     cycle: CycleEval
 
 
-def feedback_channels(params: PlantParams) -> int:
-    return 4 * params.n_cyl + 4
-
-
 def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float = 0.0,
                gas: bool = False) -> PlantState:
     """Cylinders filled with scavenge air at the receiver state for the starting load; rails
@@ -99,9 +96,8 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
     rail = params.rail.nominal_p if running else params.rail.feed_p
     pr = params.pilot_rail
     pilot = (pr.nominal_p if running else pr.feed_p) if pr is not None else jnp.asarray(0.0, dt)
-    n_fb = feedback_channels(params)
+    n_fb = len(channel_groups(c))
     n_s = len(params.sensor_names)
-    n_act = params.act_layout[-1][1] + params.act_layout[-1][2]
     zeros3 = jnp.zeros((c, N_SOURCES), dt)
     return PlantState(
         step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
@@ -113,7 +109,7 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
         gas_unburnt=zeros, gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
         fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
         sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt),
-        diag=jnp.zeros((n_act,), dt),
+        diag=jnp.zeros((params.n_act,), dt),
         cycle=CycleEval(p_prev=mass * params.gas_r * t_scav / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,

@@ -9,7 +9,7 @@ from . import fuel, gas
 from .actuation import actuate
 from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
-from .feedback import feedback_step
+from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
 from .kinematics import piston
 from .mechanics import advance_speed, induced_torque
@@ -71,8 +71,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
 
     # heat release: rectangular rate through a PT1 per source, times LHV (sec. "Fuel Injection")
     fuel_kg = jnp.stack([main_kg, pilot_kg, gas_kg], axis=1)                          # (C, 3)
-    a = 1.0 - jnp.exp(-dt / params.hr_taus)
-    heat1 = state.heat_rate + a * (fuel_kg * params.lhvs / dt - state.heat_rate)
+    heat1 = state.heat_rate + params.hr_alpha * (fuel_kg * params.lhvs / dt - state.heat_rate)
 
     # 3. cylinders
     p_scav, t_scav, p_exh, t_exh = boundary(params, state.load)
@@ -103,7 +102,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
 
     # 4. mechanics
     m_ind = 0.5 * (induced_torque(params, p0, p_scav, g0) + induced_torque(params, p1, p_scav, g1))
-    omega1, _, _ = advance_speed(params, state.omega, m_ind, inputs, act.load_mult)
+    omega1 = advance_speed(params, state.omega, m_ind, inputs, act.load_mult)
     crank = state.crank + dphi
     fwd, back = crank >= TWO_PI, crank < 0.0
     crank = jnp.where(fwd, crank - TWO_PI, jnp.where(back, crank + TWO_PI, crank))
@@ -111,22 +110,23 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     load1 = lag_load(params, state.load, m_ind * state.omega)
 
     # 5. feedback: raw values, then dead time, lag and rate limit
+    # (channel order: feedback.LAYOUT)
     servo_alive = jnp.any(act.ccm_alive[params.servo_ccm])
     raw = jnp.concatenate([
         act.lift1 / params.ev_max_lift * 100.0, act.gav1 * 100.0, act.lube * params.lube_peak,
         jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
                    p_exh / BAR, jnp.interp(state.load, params.rec_load, params.tc_table)]),
         state.cycle.last_exh_t - 273.15])
-    step_i = state.step
-    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, step_i, raw)
+    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw)
 
-    # 6. sensors
-    c = params.n_cyl
+    # 6. sensors read the signal bank (order: spec.SIGNALS_ENGINE, then SIGNALS_CYLINDER)
+    f = {name: fb[sl] for name, sl in channel_slices(params.n_cyl).items()}
     bank = jnp.concatenate([
         jnp.stack([omega1 * (30.0 / jnp.pi), crank * (180.0 / jnp.pi), rail_p / BAR, pilot_p / BAR,
-                   gas_p / BAR, fb[3 * c + 1], fb[3 * c + 2], fb[3 * c + 3], fb[3 * c]]),
-        p1 / BAR, fb[:c], fb[c:2 * c], fb[2 * c:3 * c], fb[3 * c + 4:]])
-    sensed, valid, held = sense(params, scen, t, step_i, bank, state.held)
+                   gas_p / BAR]),
+        f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
+        p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
+    sensed, valid, held = sense(params, scen, t, state.step, bank, state.held)
 
     # 7. evaluation, from the sensed cylinder pressure
     p_meas = sensed[params.p_cyl_sensor] * BAR

@@ -6,9 +6,13 @@ import jax as _jax
 # makes carries an explicit dtype, so float32 runs stay float32 with it switched on.
 _jax.config.update("jax_enable_x64", True)
 
+from . import faults  # noqa: E402
 from .catalog import list_engines, load_engine  # noqa: E402
+from .scenario import (Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,  # noqa: E402
+                       make_batch)
 from .spec import EngineFileError, EngineSpec, parse_engine  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
-           "__version__"]
+           "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "make_batch",
+           "faults", "__version__"]

@@ -212,14 +212,8 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
     rail = _rail(spec.fuel_rail, [main_vmax] * fp.count, fp, f)
     pil = spec.pilot
     gas = spec.gas_admission
-    layout, offset = [], 0
-    for group, count in [("injector", g.cylinders * spec.injectors.per_cylinder),
-                         ("pilot", g.cylinders * (pil.injectors.per_cylinder if pil else 0)),
-                         ("exhaust_valve", g.cylinders), ("gas_valve", g.cylinders if gas else 0),
-                         ("start_air", g.cylinders), ("lube", g.cylinders), ("fcv", fp.count),
-                         ("pilot_fcv", 1 if pil else 0)]:
-        layout.append((group, offset, count))
-        offset += count
+    layout = actuator_layout(spec)
+    offset = layout[-1][1] + layout[-1][2]
     bank = signal_bank_index(spec)
     channels = spec.sensor_channels()
     src = [bank[sen.signal] + (i or 0) for sen, i in channels]
@@ -274,6 +268,21 @@ def _injector(m, f) -> InjectorParams:
     return InjectorParams(p_lo=f(m.low_p_bar * BAR), p_hi=f(m.high_p_bar * BAR),
                           t_lo=f(np.asarray(m.low_duration_ms) / 1e3), v_lo=f(np.asarray(m.low_volume_cm3) / 1e6),
                           t_hi=f(np.asarray(m.high_duration_ms) / 1e3), v_hi=f(np.asarray(m.high_volume_cm3) / 1e6))
+
+
+def actuator_layout(spec: EngineSpec) -> tuple[tuple[str, int, int], ...]:
+    """Actuator channels (group, first channel, count): per-cylinder groups are ordered by
+    cylinder, injectors cylinder-major (channel = offset + (cyl-1) * per_cylinder + (k-1))."""
+    c, pil = spec.n_cyl, spec.pilot
+    groups = [("injector", c * spec.injectors.per_cylinder),
+              ("pilot", c * (pil.injectors.per_cylinder if pil else 0)),
+              ("exhaust_valve", c), ("gas_valve", c if spec.gas_admission else 0),
+              ("start_air", c), ("lube", c), ("fcv", spec.fuel_pumps.count), ("pilot_fcv", 1 if pil else 0)]
+    out, offset = [], 0
+    for group, count in groups:
+        out.append((group, offset, count))
+        offset += count
+    return tuple(out)
 
 
 def signal_bank_index(spec: EngineSpec) -> dict[str, int]:

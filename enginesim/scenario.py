@@ -1,0 +1,224 @@
+"""The scenario model (`es.Scenario`, `es.Initial`, `es.Command`, `es.Load`) and its
+packing into one fixed-shape batch of arrays (`ScenarioBatch`).
+
+A scenario is plain data; `validate(spec)` checks it against an engine and raises
+ScenarioError naming the scenario and the field. Packing pads fault slots and command
+rows to fixed sizes, so batches of different content but equal shape reuse one compiled
+program.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import faults as flt
+from . import plant
+from .spec import EngineSpec
+
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+FUEL_MODES = ("diesel", "gas")
+
+
+class ScenarioError(ValueError):
+    """A bad scenario: one line, naming the scenario and the field."""
+
+
+@dataclass(frozen=True)
+class Initial:
+    """crank_deg: cylinder 1 after its TDC, 0-360. speed_rpm 0: standstill (a start command
+    starts it); > 0: a warm engine running at that speed under governor control."""
+    crank_deg: float = 0.0
+    speed_rpm: float = 0.0
+
+
+@dataclass(frozen=True)
+class Command:
+    """A remote-control (telegraph / bridge) command at t_s; None leaves a field unchanged."""
+    t_s: float
+    start: bool | None = None
+    stop: bool | None = None
+    speed_setpoint_rpm: float | None = None
+    fuel_mode: str | None = None                 # "diesel" or "gas"
+    balancing: bool | None = None
+    soi_offsets_deg: tuple[float, ...] | None = None   # manual per-cylinder offsets
+
+
+@dataclass(frozen=True)
+class Load:
+    """kind "propeller": the engine file's propeller law, times `scale` (a lighter or heavier
+    curve, e.g. 0.5 to take half the rated power at 0.79 of the rated speed)."""
+    kind: str = "propeller"
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration_s: float
+    initial: Initial = Initial()
+    commands: tuple[Command, ...] = ()
+    faults: tuple = ()
+    load: Load = Load()
+    seed: int = 0
+    tags: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        # lists are accepted for convenience; stored as tuples so a scenario is hashable
+        for key in ("commands", "faults", "tags"):
+            object.__setattr__(self, key, tuple(getattr(self, key)))
+
+    def validate(self, spec: EngineSpec) -> None:
+        """Raise ScenarioError("scenario 'name': field: problem") for the first bad value."""
+        try:
+            _validate(self, spec)
+        except ValueError as e:
+            raise ScenarioError(f"scenario {self.name!r}: {e}") from None
+
+
+def _number(key, v, lo=-math.inf, hi=math.inf, *, open_lo=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+        raise ValueError(f"{key}: expected a number, got {v!r}")
+    if (v <= lo if open_lo else v < lo) or v > hi:
+        raise ValueError(f"{key}: must be {'>' if open_lo else '>='} {lo} and <= {hi}, got {v}")
+    return float(v)
+
+
+def _validate(s: Scenario, spec: EngineSpec) -> None:
+    if not isinstance(s.name, str) or not _SAFE_NAME.match(s.name):
+        raise ValueError(f"name: must be 1-128 letters, digits, '_', '.', '-' (safe as a file name), got {s.name!r}")
+    _number("duration_s", s.duration_s, 0.0, 24 * 3600.0, open_lo=True)
+    _number("initial.crank_deg", s.initial.crank_deg, 0.0, 360.0)
+    rated = spec.engine.rated_speed_rpm
+    _number("initial.speed_rpm", s.initial.speed_rpm, 0.0, 1.2 * rated)
+    if isinstance(s.seed, bool) or not isinstance(s.seed, int) or not 0 <= s.seed < 2 ** 32:
+        raise ValueError(f"seed: expected an integer 0..2^32-1, got {s.seed!r}")
+    if s.load.kind != "propeller":
+        raise ValueError(f"load.kind: must be 'propeller', got {s.load.kind!r}")
+    _number("load.scale", s.load.scale, 0.0, 3.0, open_lo=True)
+    last = -math.inf
+    for i, c in enumerate(s.commands):
+        key = f"commands[{i}]"
+        if not isinstance(c, Command):
+            raise ValueError(f"{key}: expected es.Command, got {type(c).__name__}")
+        t = _number(f"{key}.t_s", c.t_s, 0.0, s.duration_s)
+        if t < last:
+            raise ValueError(f"{key}.t_s: commands must be in time order ({t} after {last})")
+        last = t
+        for flag in ("start", "stop", "balancing"):
+            v = getattr(c, flag)
+            if v is not None and not isinstance(v, bool):
+                raise ValueError(f"{key}.{flag}: expected true/false, got {v!r}")
+        if c.speed_setpoint_rpm is not None:
+            _number(f"{key}.speed_setpoint_rpm", c.speed_setpoint_rpm, 0.0, 1.1 * rated)
+        if c.fuel_mode is not None:
+            if c.fuel_mode not in FUEL_MODES:
+                raise ValueError(f"{key}.fuel_mode: must be diesel or gas, got {c.fuel_mode!r}")
+            if c.fuel_mode == "gas" and not spec.dual_fuel:
+                raise ValueError(f"{key}.fuel_mode: gas needs a dual-fuel engine; {spec.name} is diesel")
+        if c.soi_offsets_deg is not None:
+            offs = tuple(c.soi_offsets_deg)
+            if len(offs) != spec.n_cyl:
+                raise ValueError(f"{key}.soi_offsets_deg: expected {spec.n_cyl} values, got {len(offs)}")
+            for j, v in enumerate(offs):
+                _number(f"{key}.soi_offsets_deg[{j}]", v, -10.0, 10.0)
+    for i, f in enumerate(s.faults):
+        if not isinstance(f, flt.FAULT_TYPES):
+            raise ValueError(f"faults[{i}]: expected an es.faults fault, got {type(f).__name__}")
+        try:
+            f.slots(spec)
+        except ValueError as e:
+            raise ValueError(f"faults[{i}] ({type(f).__name__}).{e}") from None
+        if f.t_on_s > s.duration_s:
+            raise ValueError(f"faults[{i}] ({type(f).__name__}).t_on_s: after the end of the scenario "
+                             f"({f.t_on_s} > {s.duration_s})")
+
+
+# ------------------------------------------------------------------------------ packing
+
+COMMAND_FIELDS = ("start", "stop", "speed_setpoint_rpm", "fuel_mode", "balancing")
+
+
+@dataclass(frozen=True)
+class CommandTable:
+    """Commands as padded arrays, shapes (B, K) and (B, K, C); NaN means "unchanged" and
+    padding rows have t_s = inf. fuel_mode: 0 diesel, 1 gas; flags 0/1."""
+    t_s: np.ndarray
+    values: dict[str, np.ndarray]
+    soi_offsets_deg: np.ndarray
+
+
+@dataclass(frozen=True)
+class ScenarioBatch:
+    """Scenarios of one engine as one batch with a leading axis B.
+
+    scen: plant ScenarioParams (fault slots, seeds, feedback, noise); state: initial
+    PlantState; load_scale (B,); commands: CommandTable; bus_loss: (B, W, 2) windows of
+    lost remote-control commands (inf padded)."""
+    names: tuple[str, ...]
+    duration_s: np.ndarray
+    scen: plant.ScenarioParams
+    state: plant.PlantState
+    load_scale: np.ndarray
+    commands: CommandTable
+    bus_loss: np.ndarray
+    scenarios: tuple[Scenario, ...] = field(repr=False, default=())
+
+
+def _padded(n: int, minimum: int = 8, step: int = 8) -> int:
+    return max(minimum, -(-n // step) * step)
+
+
+def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slots: int | None = None,
+               n_commands: int | None = None) -> ScenarioBatch:
+    """Validate and pack. Fault slots and command rows are padded to multiples of 8 (or to
+    the sizes given), so equal-size batches share one compiled program."""
+    scenarios = tuple(scenarios)
+    if not scenarios:
+        raise ScenarioError("no scenarios")
+    seen = set()
+    for s in scenarios:
+        if not isinstance(s, Scenario):
+            raise ScenarioError(f"expected es.Scenario, got {type(s).__name__}")
+        if s.name in seen:
+            raise ScenarioError(f"scenario {s.name!r}: name: duplicate scenario name")
+        seen.add(s.name)
+        s.validate(spec)
+    slots = [[row for f in s.faults for row in f.slots(spec)] for s in scenarios]
+    n_slots = n_slots or _padded(max(len(x) for x in slots))
+    n_commands = n_commands or _padded(max(len(s.commands) for s in scenarios))
+    for s, x in zip(scenarios, slots):
+        if len(x) > n_slots or len(s.commands) > n_commands:
+            raise ScenarioError(f"scenario {s.name!r}: more faults or commands than the batch's "
+                                f"{n_slots} fault slots / {n_commands} command rows")
+    scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots)
+                        for s, x in zip(scenarios, slots)])
+    state = plant.stack([plant.init_state(params, crank_deg=s.initial.crank_deg, speed_rpm=s.initial.speed_rpm)
+                         for s in scenarios])
+    b, c = len(scenarios), spec.n_cyl
+    t = np.full((b, n_commands), np.inf)
+    values = {k: np.full((b, n_commands), np.nan) for k in COMMAND_FIELDS}
+    offsets = np.full((b, n_commands, c), np.nan)
+    for i, s in enumerate(scenarios):
+        for j, cmd in enumerate(s.commands):
+            t[i, j] = cmd.t_s
+            for k in COMMAND_FIELDS:
+                v = getattr(cmd, k)
+                if v is not None:
+                    values[k][i, j] = FUEL_MODES.index(v) if k == "fuel_mode" else float(v)
+            if cmd.soi_offsets_deg is not None:
+                offsets[i, j] = cmd.soi_offsets_deg
+    buses = [[(f.t_on_s, f.t_off_s) for f in s.faults if isinstance(f, flt.BusLoss)] for s in scenarios]
+    w = _padded(max(len(x) for x in buses), minimum=1, step=1)
+    bus = np.full((b, w, 2), np.inf)
+    for i, x in enumerate(buses):
+        if x:
+            bus[i, :len(x)] = x
+    dtype = params.dt_s.dtype
+    return ScenarioBatch(
+        names=tuple(s.name for s in scenarios), duration_s=np.array([s.duration_s for s in scenarios]),
+        scen=scen, state=state, load_scale=np.array([s.load.scale for s in scenarios], dtype=dtype),
+        commands=CommandTable(t_s=t, values=values, soi_offsets_deg=offsets), bus_loss=bus,
+        scenarios=scenarios)

@@ -1,0 +1,126 @@
+"""The scenario model: validation errors naming scenario and field, packing into plant
+fault slots with the right (0-based) targets, fixed shapes that reuse one program."""
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import enginesim as es
+from enginesim import plant
+from enginesim.faults import ActuatorFault, BusLoss, CCMDropout, GasSupplyTrip, LoadStep, PumpFailure, SensorFault
+from enginesim.plant import faults as codes
+
+
+def test_faults_pack_into_plant_slots(x62, params32):
+    sc = es.Scenario(
+        name="mixed", duration_s=40.0, initial=es.Initial(crank_deg=212.0),
+        commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0),
+                  es.Command(t_s=20.0, fuel_mode="gas", soi_offsets_deg=(1, 0, 0, 0, 0, -1))],
+        faults=[CCMDropout(ccm=2, t_on_s=20.0, t_off_s=30.0),
+                SensorFault("rail_p_b", "offset", 5.0, 9.0, value=30.0),
+                ActuatorFault("injector", (3, 2), "stuck_open", 10.0),
+                ActuatorFault("exhaust_valve", 4, "stuck", 1.0, 2.0, value=0.25),
+                ActuatorFault("fcv", 2, "short_circuit", 3.0),
+                PumpFailure(pump=1, t_on_s=4.0), GasSupplyTrip(t_on_s=25.0),
+                LoadStep(t_on_s=30.0, scale=1.2), BusLoss(12.0, 15.0)], seed=42)
+    b = es.make_batch(x62, params32, [sc])
+    f = jax.tree.map(lambda a: np.asarray(a)[0], b.scen.faults)
+    layout = {g: off for g, off, _ in params32.act_layout}
+    want = [(codes.CCM_DROPOUT, 1, 20.0, 30.0, 0.0),
+            (codes.SENSOR_OFFSET, list(x62.sensor_names).index("rail_p_b"), 5.0, 9.0, 30.0),
+            (codes.ACT_STUCK, layout["injector"] + 2 * 2 + 1, 10.0, math.inf, 1.0),
+            (codes.ACT_STUCK, layout["exhaust_valve"] + 3, 1.0, 2.0, 0.25),
+            (codes.ACT_SHORT_CIRCUIT, layout["fcv"] + 1, 3.0, math.inf, 0.0),
+            (codes.PUMP_FAILURE, 0, 4.0, math.inf, 0.0), (codes.GAS_TRIP, 0, 25.0, math.inf, 0.0),
+            (codes.LOAD_SCALE, 0, 30.0, math.inf, 1.2)]
+    got = list(zip(f.kind.tolist(), f.target.tolist(), f.t_on.tolist(), f.t_off.tolist(), f.value.tolist()))
+    for g, w in zip(got[:8], want):
+        assert g[:2] == w[:2] and g[2:] == pytest.approx(w[2:], rel=1e-6)
+    assert f.kind.shape == (8,) and np.all(f.kind[8:] == codes.NONE)
+    assert int(b.scen.seed[0]) == 42
+    np.testing.assert_array_equal(b.bus_loss[0], [[12.0, 15.0]])
+    assert b.commands.t_s[0, :3].tolist() == [0.0, 20.0, math.inf]
+    assert b.commands.values["fuel_mode"][0, 1] == 1.0 and math.isnan(b.commands.values["fuel_mode"][0, 0])
+    assert b.commands.soi_offsets_deg[0, 1].tolist() == [1, 0, 0, 0, 0, -1]
+    assert float(b.state.crank[0]) == pytest.approx(math.radians(212.0))
+
+
+def _scenario(**kw):
+    base = dict(name="s1", duration_s=10.0)
+    base.update(kw)
+    return es.Scenario(**base)
+
+
+BAD = [
+    (dict(name="bad name/with slash"), "name:"),
+    (dict(duration_s=-1.0), "duration_s: must be > 0"),
+    (dict(duration_s=float("nan")), "duration_s: expected a number"),
+    (dict(initial=es.Initial(crank_deg=400.0)), "initial.crank_deg"),
+    (dict(initial=es.Initial(speed_rpm=-5.0)), "initial.speed_rpm"),
+    (dict(seed=-1), "seed:"),
+    (dict(load=es.Load(scale=0.0)), "load.scale"),
+    (dict(commands=[es.Command(t_s=5.0), es.Command(t_s=1.0)]), "commands[1].t_s: commands must be in time order"),
+    (dict(commands=[es.Command(t_s=11.0)]), "commands[0].t_s"),
+    (dict(commands=[es.Command(t_s=0.0, speed_setpoint_rpm=float("nan"))]), "commands[0].speed_setpoint_rpm"),
+    (dict(commands=[es.Command(t_s=0.0, fuel_mode="steam")]), "commands[0].fuel_mode"),
+    (dict(commands=[es.Command(t_s=0.0, soi_offsets_deg=(1.0, 2.0))]), "commands[0].soi_offsets_deg: expected 6"),
+    (dict(faults=[CCMDropout(ccm=7, t_on_s=1.0)]), "faults[0] (CCMDropout).ccm: CCM 7 does not exist"),
+    (dict(faults=[CCMDropout(ccm=2, t_on_s=5.0, t_off_s=4.0)]), "faults[0] (CCMDropout).t_off_s: must be after"),
+    (dict(faults=[CCMDropout(ccm=2, t_on_s=11.0)]), "t_on_s: after the end of the scenario"),
+    (dict(faults=[SensorFault("speed_z", "loss", 1.0)]), "faults[0] (SensorFault).sensor: unknown sensor 'speed_z'"),
+    (dict(faults=[SensorFault("speed_a", "broken", 1.0)]), "faults[0] (SensorFault).mode"),
+    (dict(faults=[ActuatorFault("injector", 3, "stuck_open", 1.0)]), "index: injector faults take (cylinder, injector)"),
+    (dict(faults=[ActuatorFault("injector", (3, 3), "stuck_open", 1.0)]), "index[1]: injector of the cylinder 3 does not exist"),
+    (dict(faults=[ActuatorFault("fcv", 3, "stuck", 1.0, value=0.5)]), "index: pump 3 does not exist"),
+    (dict(faults=[ActuatorFault("exhaust_valve", 1, "stuck", 1.0, value=2.0)]), "value: a stuck position"),
+    (dict(faults=[PumpFailure(pump=0, t_on_s=1.0)]), "pump: pump 0 does not exist"),
+    (dict(faults=["ccm 2 off"]), "faults[0]: expected an es.faults fault"),
+]
+
+
+@pytest.mark.parametrize("kw,expected", BAD, ids=[b[1][:40] for b in BAD])
+def test_invalid_scenarios_name_scenario_and_field(x62, kw, expected):
+    sc = _scenario(**kw)
+    with pytest.raises(es.ScenarioError) as ei:
+        sc.validate(x62)
+    msg = str(ei.value)
+    assert msg.startswith(f"scenario {sc.name!r}: ") and "\n" not in msg
+    assert expected in msg
+
+
+def test_diesel_engine_rejects_gas(x92):
+    for kw in (dict(faults=[GasSupplyTrip(t_on_s=1.0)]), dict(commands=[es.Command(t_s=0.0, fuel_mode="gas")]),
+               dict(faults=[ActuatorFault("gas_valve", 1, "stuck_open", 1.0)])):
+        with pytest.raises(es.ScenarioError, match="gas"):
+            _scenario(**kw).validate(x92)
+
+
+def test_batch_rejects_duplicates_and_overflow(x62, params32):
+    with pytest.raises(es.ScenarioError, match="duplicate scenario name"):
+        es.make_batch(x62, params32, [_scenario(), _scenario()])
+    many = _scenario(faults=[CCMDropout(ccm=1, t_on_s=float(i)) for i in range(3)])
+    with pytest.raises(es.ScenarioError, match="2 fault slots"):
+        es.make_batch(x62, params32, [many], n_slots=2)
+
+
+def test_equal_shape_batches_reuse_one_program_and_faults_act(x62, params32):
+    """Two batches of different content, same size: one compile. CCM 2 off from the start
+    keeps cylinder 2's exhaust valve shut while the healthy scenario's valve opens."""
+    a = [_scenario(name="ccm2", initial=es.Initial(speed_rpm=97.0), faults=[CCMDropout(ccm=2, t_on_s=0.0)]),
+         _scenario(name="ok", initial=es.Initial(speed_rpm=97.0))]
+    b = [_scenario(name="x", initial=es.Initial(crank_deg=100.0), faults=[SensorFault("speed_a", "loss", 0.1)]),
+         _scenario(name="y", seed=3, commands=[es.Command(t_s=1.0, stop=True)])]
+    inputs = plant.stack([plant.nominal_inputs(x62, hold_speed=True)] * 2)
+    outs = []
+    for scenarios in (a, b):
+        batch = es.make_batch(x62, params32, scenarios)
+        assert jax.tree.structure(batch.scen) == jax.tree.structure(es.make_batch(x62, params32, a).scen)
+        outs.append(plant.run_chunk_batch(params32, batch.scen, batch.state, inputs, None,
+                                          n_records=35, every=10, control=None))
+        if scenarios is a:
+            size = plant.run_chunk_batch._cache_size()
+    assert plant.run_chunk_batch._cache_size() == size
+    rec = outs[0][1]
+    assert np.all(np.asarray(rec.ev_lift)[0, :, 1] == 0.0)
+    assert np.any(np.asarray(rec.ev_lift)[1, :, 1] > 0.0)

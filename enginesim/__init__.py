@@ -8,6 +8,7 @@ _jax.config.update("jax_enable_x64", True)
 
 from . import faults  # noqa: E402
 from .catalog import list_engines, load_engine  # noqa: E402
+from .driver import Results, simulate  # noqa: E402
 from .scenario import (Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,  # noqa: E402
                        make_batch)
 from .spec import EngineFileError, EngineSpec, parse_engine  # noqa: E402
@@ -15,4 +16,4 @@ from .spec import EngineFileError, EngineSpec, parse_engine  # noqa: E402
 __version__ = "0.1.0"
 __all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
            "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "make_batch",
-           "faults", "__version__"]
+           "faults", "simulate", "Results", "__version__"]

@@ -97,11 +97,11 @@ def test_duration_for_inverts_the_curve(params64):
 @pytest.fixture(scope="module")
 def rails(x62, params64):
     """Four scenarios at a held speed, all injectors closed:
-    0: 97 rpm, main FCV 30 % from 700 bar, pilot FCV 30 % from 300 bar
+    0: 97 rpm, main FCV 30 % from 500 bar, pilot FCV 30 % from 300 bar
     1: 97 rpm, main FCV 100 % from 1050 bar (reaches the relief valve)
     2: 40 rpm, as 0 (pilot must not notice the speed)"""
     dt = "float64"
-    cases = [(97.0, 30.0, 700.0), (97.0, 100.0, 1050.0), (40.0, 30.0, 700.0)]
+    cases = [(97.0, 30.0, 500.0), (97.0, 100.0, 1050.0), (40.0, 30.0, 500.0)]
     states, inputs = [], []
     for rpm, fcv, p0 in cases:
         s = plant.init_state(params64, speed_rpm=rpm)

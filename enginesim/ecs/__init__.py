@@ -1,0 +1,18 @@
+"""The engine control system side: the Controller protocol (DESIGN.md "The controller")
+and the reference ECS, the stand-in for the engine control software under test."""
+from typing import Any, Protocol
+
+from .reference import ReferenceECS
+
+
+class Controller(Protocol):
+    """init(engine, batch_size) -> state; step(state, sensors, t_s) -> (state, commands).
+    `sensors` and `commands` are pytrees of arrays with a leading batch axis; commands are
+    `plant.PlantInputs`. Fused mode traces `step` into the plant scan (pure JAX)."""
+
+    def init(self, engine, batch_size: int) -> Any: ...
+
+    def step(self, state, sensors, t_s): ...
+
+
+__all__ = ["Controller", "ReferenceECS"]

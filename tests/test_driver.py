@@ -1,0 +1,70 @@
+"""es.simulate in fused mode with the reference ECS: the paper's start at 212 deg to
+36 rpm, a warm engine holding its setpoint, result tables with the DESIGN.md names."""
+import numpy as np
+import pytest
+
+import enginesim as es
+
+
+@pytest.fixture(scope="module")
+def results():
+    scenarios = [
+        es.Scenario(name="start_212", duration_s=30.0, initial=es.Initial(crank_deg=212.0, speed_rpm=0.0),
+                    commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0)]),
+        es.Scenario(name="warm97", duration_s=30.0, initial=es.Initial(speed_rpm=97.0),
+                    commands=[es.Command(t_s=0.0, speed_setpoint_rpm=97.0)]),
+        es.Scenario(name="bus_lost", duration_s=20.0, initial=es.Initial(speed_rpm=97.0),
+                    commands=[es.Command(t_s=0.0, speed_setpoint_rpm=97.0),
+                              es.Command(t_s=5.0, speed_setpoint_rpm=70.0)],
+                    faults=[es.faults.BusLoss(t_on_s=2.0, t_off_s=12.0)]),
+    ]
+    return es.simulate("x62df", scenarios)
+
+
+def rev_mean(g, rpm):
+    n = g.speed_rpm.values
+    k = int(round(60.0 / rpm / 0.01))
+    return np.convolve(n, np.ones(k) / k, mode="valid"), g.t_s.values[k - 1:]
+
+
+def test_start_from_212_deg_to_36_rpm(results):
+    """Paper fig. 9: first firing within a few seconds, rail pressure built before the
+    first injection, overshoot at most 25 %, settled at 36 +- 1 rpm."""
+    g = results.timeseries().query("scenario == 'start_212'")
+    inj = g.inj_ms_1.values > 0
+    first = np.argmax(inj)
+    assert inj.any() and g.t_s.values[first] < 5.0
+    assert g.rail_p_bar.values[first] >= 290.0
+    assert g.speed_rpm.max() <= 1.25 * 36.0
+    avg, t = rev_mean(g, 36.0)
+    settled = avg[t > 15.0]
+    assert np.all(np.abs(settled - 36.0) < 1.0)
+
+
+def test_warm_engine_holds_its_setpoint(results):
+    g = results.timeseries().query("scenario == 'warm97'")
+    avg, t = rev_mean(g, 97.0)
+    assert np.all(np.abs(avg[t > 5.0] - 97.0) < 1.5)
+    assert 900.0 < g.rail_p_bar.values[-500:].mean() < 1000.0
+
+
+def test_bus_loss_holds_the_last_command_until_the_bus_returns(results):
+    g = results.timeseries().query("scenario == 'bus_lost'")
+    avg, t = rev_mean(g, 97.0)
+    assert np.all(np.abs(avg[(t > 4.0) & (t < 12.0)] - 97.0) < 1.5)     # the 70 rpm order is lost
+    assert avg[-1] < 80.0                                                # ... and arrives after 12 s
+
+
+def test_result_tables_use_the_design_names(results):
+    ts = results.timeseries()
+    for col in ("scenario", "t_s", "speed_rpm", "crank_deg", "rail_p_bar", "pilot_rail_p_bar", "scav_p_bar",
+                "exh_rec_p_bar", "tc_speed_rpm", "servo_oil_p_bar", "fuel_cmd_pct", "fcv_pct_1", "fcv_pct_2",
+                "torque_ind_knm", "p_cyl_bar_1", "p_cyl_bar_6", "ev_pos_pct_1"):
+        assert col in ts.columns, col
+    assert ts.groupby("scenario").t_s.max().to_dict() == pytest.approx(
+        {"start_212": 30.0, "warm97": 30.0, "bus_lost": 20.0})
+    cyc = results.cycles()
+    assert {"scenario", "cycle", "pmax_bar_1", "pmax_deg_6", "imep_bar_3"} <= set(cyc.columns)
+    warm = cyc[cyc.scenario == "warm97"]
+    assert len(warm) > 40 and warm.pmax_bar_1.iloc[-1] > 120.0
+    assert list(results.scenarios().scenario) == ["start_212", "warm97", "bus_lost"]

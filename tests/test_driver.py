@@ -68,3 +68,17 @@ def test_result_tables_use_the_design_names(results):
     warm = cyc[cyc.scenario == "warm97"]
     assert len(warm) > 40 and warm.pmax_bar_1.iloc[-1] > 120.0
     assert list(results.scenarios().scenario) == ["start_212", "warm97", "bus_lost"]
+
+
+def test_equal_shape_runs_reuse_the_compiled_program():
+    from enginesim.driver import _fused_chunk
+
+    def batch(tag, speed):
+        return [es.Scenario(name=f"{tag}{i}", duration_s=1.0, initial=es.Initial(speed_rpm=speed), seed=i,
+                            commands=[es.Command(t_s=0.0, speed_setpoint_rpm=speed)]) for i in range(2)]
+
+    a = es.simulate("x62df", batch("a", 97.0), chunk_s=1.0)
+    size = _fused_chunk._cache_size()
+    b = es.simulate("x62df", batch("b", 60.0), chunk_s=1.0)
+    assert _fused_chunk._cache_size() == size
+    assert a.timeseries().speed_rpm.mean() > 90.0 and b.timeseries().speed_rpm.mean() < 70.0

@@ -88,6 +88,18 @@ class ReferenceECS:
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
             template=nominal_inputs(spec, dtype=dt))
 
+    # Equal settings hash equal, so repeated simulate() calls reuse the compiled program
+    # (the controller is a static argument of the fused chunk).
+    def _key(self):
+        p = self.plant_params
+        return (self.spec.digest(), float(p.dt_s), str(p.dt_s.dtype), self.period_s)
+
+    def __eq__(self, other):
+        return isinstance(other, ReferenceECS) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
     def init(self, engine, batch_size: int) -> ECSState:
         dt = self.plant_params.dt_s.dtype
         z = jnp.zeros((batch_size,), dt)

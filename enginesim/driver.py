@@ -49,6 +49,12 @@ def _rcs(table: dict, t):
     return out
 
 
+def _ccm_alive(params, scen, t):
+    """(K,) the control modules the ECS still hears from (it is made of them)."""
+    dead, _ = plant.faults.active(scen.faults, t, plant.faults.CCM_DROPOUT, params.n_ccm)
+    return ~dead
+
+
 def sensors_of(state: plant.PlantState) -> dict:
     """What the controller reads from the plant (one scenario)."""
     c = state.cycle
@@ -86,7 +92,8 @@ def _fused_chunk(params, scen, table, load_scale, carry, controller, n_records, 
         state, ctrl, cmd = carry
         state, _ = lax.scan(lambda s, _: (step_b(scen, s, cmd), None), state, None, length=n_ecs)
         t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
-        x = jax.vmap(lambda s, tb: {**sensors_of(s), **_rcs(tb, t)})(state, table)
+        x = jax.vmap(lambda s, sc, tb: {**sensors_of(s), **_rcs(tb, t), "ccm_alive": _ccm_alive(params, sc, t)})(
+            state, scen, table)
         ctrl, cmd = controller.step(ctrl, x, t)
         cmd = dataclasses.replace(cmd, load_scale=load_scale, hold_speed=jnp.zeros_like(load_scale))
         return (state, ctrl, cmd), None

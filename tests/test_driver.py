@@ -100,3 +100,36 @@ def test_start_succeeds_from_every_15_deg(engine):
         assert g.speed_rpm.max() <= 1.25 * sp, name
         avg, t = rev_mean(g, sp)
         assert np.all(np.abs(avg[t > 15.0] - sp) < 1.0), name
+
+
+@pytest.fixture(scope="module")
+def ccm2():
+    sc = es.Scenario(name="ccm2", duration_s=50.0, initial=es.Initial(speed_rpm=60.0),
+                     commands=[es.Command(t_s=0.0, speed_setpoint_rpm=60.0)],
+                     faults=[es.faults.CCMDropout(ccm=2, t_on_s=20.0, t_off_s=35.0)])
+    return es.simulate("x62df", [sc]).timeseries()
+
+
+def window(g, a, b):
+    return g[(g.t_s > a) & (g.t_s <= b)]
+
+
+def test_ccm2_dropout_rail_dips_and_recovers_under_the_backup(ccm2):
+    """Paper fig. 11, at low load: CCM 2 hosts the rail controller and one pump's FCV."""
+    before, hit, late = window(ccm2, 10, 20), window(ccm2, 20, 22), window(ccm2, 30, 35)
+    assert hit.rail_p_bar.min() < before.rail_p_bar.min() - 10.0
+    # no controller for the detection delay: the FCV command holds, then the backup moves it
+    assert np.ptp(window(ccm2, 20.02, 20.48).fcv_pct_2) == 0.0
+    assert np.ptp(window(ccm2, 20.6, 22.0).fcv_pct_2) > 1.0
+    set_bar = 600.0 + 400.0 * late.fuel_cmd_pct.mean() / 100.0
+    assert late.rail_p_bar.mean() == pytest.approx(set_bar, rel=0.03)
+
+
+def test_ccm2_dropout_speed_and_fuel_command(ccm2):
+    before, hit, during, after = (window(ccm2, 10, 20), window(ccm2, 20, 23), window(ccm2, 25, 35),
+                                  window(ccm2, 42, 50))
+    assert hit.speed_rpm.min() < before.speed_rpm.min() - 2.0                 # speed drops ...
+    assert during.speed_rpm.mean() == pytest.approx(60.0, abs=1.0)            # ... and recovers
+    assert during.fuel_cmd_pct.mean() > before.fuel_cmd_pct.mean() + 3.0      # 5 cylinders carry the load
+    assert after.fuel_cmd_pct.mean() == pytest.approx(before.fuel_cmd_pct.mean(), abs=1.5)
+    assert after.speed_rpm.mean() == pytest.approx(60.0, abs=1.0)

@@ -4,7 +4,7 @@ measured rail pressure, injection timing with per-cylinder offsets, overspeed an
 lost-pickup shutdowns, sensor redundancy for speed and rail pressure.
 
 Written per scenario in pure JAX and vmapped over the batch, so it can be fused into the
-plant scan. Not yet here (see issue 4): CCM-dropout handling with backup take-over,
+plant scan. Not yet here (see issue 4): cylinder cut-out and alarms on CCM loss,
 cylinder balancing, diesel/gas transfer, start retry, alarms and events.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from ..plant.inputs import PlantInputs, nominal_inputs
 from ..plant.params import BAR, DEG, PlantParams
 from ..spec import EngineSpec
 from .governor import governor, torque_limit
-from .rail import rail_pi, rail_setpoint_bar
+from .rail import rail_owner, rail_pi, rail_setpoint_bar
 from .sensing import pick
 
 UNKNOWN, STOPPED, AIR, FIRING, RUNNING, SHUTDOWN = -1, 0, 1, 2, 3, 4
@@ -43,6 +43,9 @@ class ECSParams:
     gov_ki: jnp.ndarray
     rail_kp: jnp.ndarray
     rail_ki: jnp.ndarray
+    rail_host: jnp.ndarray           # CCM (0-based) hosting the rail pressure controller
+    rail_backup: jnp.ndarray         # its backup
+    takeover_s: jnp.ndarray          # detection delay before the backup takes over
     speed_idx: jnp.ndarray           # (2,) sensor indices of the speed pickups
     rail_idx: jnp.ndarray            # (2,) rail pressure sensors
     template: PlantInputs            # the engine file's nominal command frame
@@ -58,6 +61,9 @@ class ECSState:
     soi_offsets: jnp.ndarray         # (C,) deg
     gov_integ: jnp.ndarray
     rail_integ: jnp.ndarray
+    rail_owner: jnp.ndarray          # int32: 0 host CCM, 1 backup CCM
+    rail_host_dead_s: jnp.ndarray
+    fcv_pct: jnp.ndarray             # last FCV command, held while no controller runs
     fuel_cmd: jnp.ndarray            # fraction of rated fuel per cycle
     speed_rpm: jnp.ndarray           # the ECS's speed measurement
     rail_set_bar: jnp.ndarray
@@ -84,6 +90,9 @@ class ReferenceECS:
             rated_rpm=f(rated), rated_fuel_kg=f(spec.rated_fuel_kg_per_cycle),
             firing_rpm=f(0.10 * rated), air_cut_rpm=f(0.22 * rated), min_inject_bar=f(300.0), overspeed_rpm=f(1.15 * rated),
             start_fuel_limit=f(0.45), gov_kp=f(4.0), gov_ki=f(1.0), rail_kp=f(0.3), rail_ki=f(1.5),
+            rail_host=jnp.asarray(spec.ccm.fuel_pressure_control_ccm[0] - 1, jnp.int32),
+            rail_backup=jnp.asarray(spec.ccm.fuel_pressure_control_ccm[-1] - 1, jnp.int32),
+            takeover_s=f(0.5),
             speed_idx=jnp.asarray(_sensor_indices(spec, "speed_rpm")),
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
             template=nominal_inputs(spec, dtype=dt))
@@ -106,7 +115,8 @@ class ReferenceECS:
         nan = jnp.full((batch_size,), jnp.nan, dt)
         return ECSState(mode=jnp.full((batch_size,), UNKNOWN, jnp.int32), t_mode=z, setpoint_rpm=nan,
                         start=nan, stop=nan, soi_offsets=jnp.zeros((batch_size, self.spec.n_cyl), dt),
-                        gov_integ=z, rail_integ=z + 30.0, fuel_cmd=z, speed_rpm=z, rail_set_bar=z + 600.0)
+                        gov_integ=z, rail_integ=z + 30.0, rail_owner=jnp.zeros((batch_size,), jnp.int32),
+                        rail_host_dead_s=z, fcv_pct=z, fuel_cmd=z, speed_rpm=z, rail_set_bar=z + 600.0)
 
     def step(self, state: ECSState, sensors: dict, t_s):
         one = lambda s, x: _step(self.plant_params, self.params, self.period_s, s, x)
@@ -155,7 +165,15 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
 
     # rail pressure
     rail_set = rail_setpoint_bar(fuel_cmd)
-    fcv, rail_integ = rail_pi(s.rail_integ, rail_bar, rail_set, ep.rail_kp, ep.rail_ki, period)
+    # hosted on one CCM with a backup (the paper's CCM 2 case): while neither runs it, the
+    # FCV command stays where it was; the backup starts from the held value (bumpless)
+    alive = x["ccm_alive"]
+    owner, dead_s, running = rail_owner(s.rail_owner, s.rail_host_dead_s, alive[ep.rail_host],
+                                        alive[ep.rail_backup], period, ep.takeover_s)
+    integ0 = jnp.where(owner != s.rail_owner, s.fcv_pct - ep.rail_kp * (rail_set - rail_bar), s.rail_integ)
+    fcv_new, integ_new = rail_pi(integ0, rail_bar, rail_set, ep.rail_kp, ep.rail_ki, period)
+    fcv = jnp.where(running, fcv_new, s.fcv_pct)
+    rail_integ = jnp.where(running, integ_new, s.rail_integ)
 
     # injection: fuel command -> duration through the map at the measured rail pressure
     n_inj = pp.n_inj
@@ -170,6 +188,7 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
         sa_enable=jnp.full_like(tpl.sa_enable, jnp.where((m == AIR) | (m == FIRING), 1.0, 0.0)),
         fcv_pct=jnp.full_like(tpl.fcv_pct, fcv))
     state = ECSState(mode=m, t_mode=t_mode, setpoint_rpm=setpoint, start=start, stop=stop,
-                     soi_offsets=soi_off, gov_integ=integ, rail_integ=rail_integ, fuel_cmd=fuel_cmd,
+                     soi_offsets=soi_off, gov_integ=integ, rail_integ=rail_integ, rail_owner=owner,
+                     rail_host_dead_s=dead_s, fcv_pct=fcv, fuel_cmd=fuel_cmd,
                      speed_rpm=speed, rail_set_bar=rail_set)
     return state, commands

@@ -1,5 +1,5 @@
 """The reference ECS (first part): start sequence, speed governor with limiters, rail
-pressure control, fuel command to injection duration through the injector map at the
+pressure control hosted on one CCM with a backup, fuel command to injection duration through the injector map at the
 measured rail pressure, injection timing with per-cylinder offsets, overspeed and
 lost-pickup shutdowns, sensor redundancy for speed and rail pressure.
 

@@ -133,3 +133,24 @@ def test_ccm2_dropout_speed_and_fuel_command(ccm2):
     assert during.fuel_cmd_pct.mean() > before.fuel_cmd_pct.mean() + 3.0      # 5 cylinders carry the load
     assert after.fuel_cmd_pct.mean() == pytest.approx(before.fuel_cmd_pct.mean(), abs=1.5)
     assert after.speed_rpm.mean() == pytest.approx(60.0, abs=1.0)
+
+
+def test_cylinder_balancing_cuts_the_pmax_spread():
+    """Paper fig. 12: 50 % load at 61 rpm (propeller curve x2), cylinders unbalanced by manual
+    start-of-injection offsets; balancing cuts the pmax spread by at least 70 % within 60 s."""
+    sc = es.Scenario(name="bal", duration_s=85.0, initial=es.Initial(speed_rpm=61.0), load=es.Load(scale=2.0),
+                     commands=[es.Command(t_s=0.0, speed_setpoint_rpm=61.0),
+                               es.Command(t_s=5.0, soi_offsets_deg=(2.0, -2.0, 0.0, 1.5, -1.5, 0.5)),
+                               es.Command(t_s=25.0, balancing=True)])
+    res = es.simulate("x62df", [sc])
+    c = res.cycles()
+    pm = c[[f"pmax_bar_{i}" for i in range(1, 7)]].values
+    spread = pm.max(axis=1) - pm.min(axis=1)
+    t = c.t_s.values
+    unbalanced = spread[(t > 15.0) & (t < 25.0)].mean()
+    assert unbalanced > 10.0                                   # the offsets did unbalance it
+    assert spread[t > 80.0].max() <= 0.3 * unbalanced
+    g = res.timeseries()
+    assert g.speed_rpm.values[-500:].mean() == pytest.approx(61.0, abs=1.0)
+    power = 14.7 * 2.0 * 61.0 ** 3 / 1e3                       # propeller law x2, kW
+    assert power == pytest.approx(0.5 * 13450.0, rel=0.02)

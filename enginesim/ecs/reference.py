@@ -4,8 +4,8 @@ measured rail pressure, injection timing with per-cylinder offsets, overspeed an
 lost-pickup shutdowns, sensor redundancy for speed and rail pressure.
 
 Written per scenario in pure JAX and vmapped over the batch, so it can be fused into the
-plant scan. Not yet here (see issue 4): cylinder cut-out and alarms on CCM loss,
-cylinder balancing, diesel/gas transfer, start retry, alarms and events.
+plant scan. Cylinder balancing is in `balancing.py`. Not yet here (see issue 4): cylinder cut-out and
+alarms on CCM loss, diesel/gas transfer, start retry, alarms and events.
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from ..plant import fuel
 from ..plant.inputs import PlantInputs, nominal_inputs
 from ..plant.params import BAR, DEG, PlantParams
 from ..spec import EngineSpec
+from .balancing import balance
 from .governor import governor, torque_limit
 from .rail import rail_owner, rail_pi, rail_setpoint_bar
 from .sensing import pick
@@ -58,7 +59,10 @@ class ECSState:
     setpoint_rpm: jnp.ndarray        # NaN until known
     start: jnp.ndarray               # latched remote commands (NaN = never received)
     stop: jnp.ndarray
-    soi_offsets: jnp.ndarray         # (C,) deg
+    soi_offsets: jnp.ndarray         # (C,) deg, manual (remote control)
+    balancing: jnp.ndarray           # latched balancing on/off command
+    soi_balance: jnp.ndarray         # (C,) deg, learnt by cylinder balancing
+    cycles_seen: jnp.ndarray         # int32, last revolution the balancing used
     gov_integ: jnp.ndarray
     rail_integ: jnp.ndarray
     rail_owner: jnp.ndarray          # int32: 0 host CCM, 1 backup CCM
@@ -115,6 +119,8 @@ class ReferenceECS:
         nan = jnp.full((batch_size,), jnp.nan, dt)
         return ECSState(mode=jnp.full((batch_size,), UNKNOWN, jnp.int32), t_mode=z, setpoint_rpm=nan,
                         start=nan, stop=nan, soi_offsets=jnp.zeros((batch_size, self.spec.n_cyl), dt),
+                        balancing=nan, soi_balance=jnp.zeros((batch_size, self.spec.n_cyl), dt),
+                        cycles_seen=jnp.zeros((batch_size,), jnp.int32),
                         gov_integ=z, rail_integ=z + 30.0, rail_owner=jnp.zeros((batch_size,), jnp.int32),
                         rail_host_dead_s=z, fcv_pct=z, fuel_cmd=z, speed_rpm=z, rail_set_bar=z + 600.0)
 
@@ -134,6 +140,7 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     keep = lambda new, old: jnp.where(bus, _latest(new, old), old)
     setpoint = keep(x["rcs_speed_setpoint_rpm"], s.setpoint_rpm)
     start, stop = keep(x["rcs_start"], s.start), keep(x["rcs_stop"], s.stop)
+    balancing = keep(x["rcs_balancing"], s.balancing)
     soi_off = jnp.where(bus & ~jnp.isnan(x["rcs_soi_offsets_deg"]), x["rcs_soi_offsets_deg"], s.soi_offsets)
 
     speed, speed_ok, _ = pick(x["values"], x["valid"], ep.speed_idx)
@@ -180,15 +187,19 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     t_pts, v_pts = fuel.map_points(pp.inj, rail_bar * BAR)
     vol = fuel_cmd * ep.rated_fuel_kg / pp.rail.density / n_inj
     dur = jnp.where(rail_ok, fuel.duration_for(t_pts, v_pts, vol), 0.0)
+    # cylinder balancing on the signal processor's per-revolution firing pressures
+    soi_bal, seen = balance(s.soi_balance, s.cycles_seen, x["pmax_bar"], x["cycles"],
+                            (balancing > 0.5) & (m == RUNNING))
     tpl = ep.template
     commands = dataclasses.replace(
         tpl,
         inj_dur=jnp.full_like(tpl.inj_dur, dur),
-        inj_soi=tpl.inj_soi + soi_off[:, None] * DEG,
+        inj_soi=tpl.inj_soi + (soi_off + soi_bal)[:, None] * DEG,
         sa_enable=jnp.full_like(tpl.sa_enable, jnp.where((m == AIR) | (m == FIRING), 1.0, 0.0)),
         fcv_pct=jnp.full_like(tpl.fcv_pct, fcv))
     state = ECSState(mode=m, t_mode=t_mode, setpoint_rpm=setpoint, start=start, stop=stop,
-                     soi_offsets=soi_off, gov_integ=integ, rail_integ=rail_integ, rail_owner=owner,
+                     soi_offsets=soi_off, balancing=balancing, soi_balance=soi_bal, cycles_seen=seen,
+                     gov_integ=integ, rail_integ=rail_integ, rail_owner=owner,
                      rail_host_dead_s=dead_s, fcv_pct=fcv, fuel_cmd=fuel_cmd,
                      speed_rpm=speed, rail_set_bar=rail_set)
     return state, commands

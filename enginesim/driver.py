@@ -1,204 +1,329 @@
-"""`es.simulate`: scenarios against a controller, fused mode (the controller traced into
-the plant scan). One compiled chunk of records; a Python loop of chunks, so memory and
-compile time do not grow with the horizon.
+"""`es.simulate`: scenarios against a controller, in fused mode (the controller traced into
+the plant scan) or host mode (a compiled ECS period of plant steps, then `controller.step`
+in Python on NumPy arrays). Chunks of records in a Python loop, so memory and compile time
+do not grow with the horizon; the scenario axis sharded over the devices.
 
-Per ECS period: the sensors and the remote-control commands that arrive over the bus go
-to `controller.step`, whose commands the plant holds for `ecs_period_s / dt_s` steps.
-Not yet here (issue 4): host mode, device sharding, crank-angle resolved windows, events,
-NaN isolation, writing results.
+Per ECS period: the plant runs the held commands for `ecs_period_s / dt_s` steps; a
+scenario that goes numerically wrong is frozen there and marked failed; the sensors and the
+remote-control commands that arrived go to `controller.step`, whose commands the plant holds
+for the next period. Records are taken every `1 / record_hz` (a whole number of periods):
+the plant signals at that instant, the commands just issued and the controller's status.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pandas as pd
 from jax import lax
 
 from . import plant
 from .catalog import load_engine
+from .devices import batch_sharding, pick_devices, shard
 from .ecs import ReferenceECS
-from .plant.kinematics import piston
-from .plant.mechanics import induced_torque
-from .plant.params import BAR, RPM
-from .plant.receivers import boundary
-from .scenario import COMMAND_FIELDS, ScenarioError, make_batch
+from .packing import Packer
+from .plant.health import diagnose, healthy
+from .plant.inputs import PlantInputs
+from .records import Window, command_frame, controller_inputs, plant_frame, resolved_frame
+from .results import Failure, Results
+from .scenario import ScenarioError, make_batch
 from .spec import EngineSpec
 
-
-def _rcs(table: dict, t):
-    """The remote-control state at time t for one scenario: for each field the latest value
-    commanded at or before t (NaN if none); bus_ok 0 inside a bus-loss window."""
-    rows = table["t_s"] <= t
-    out = {}
-    for k in COMMAND_FIELDS:
-        v = table[k]
-        m = rows & ~jnp.isnan(v)
-        i = jnp.max(jnp.where(m, jnp.arange(v.shape[0]), -1))
-        out[f"rcs_{k}"] = jnp.where(i >= 0, v[jnp.clip(i, 0)], jnp.nan)
-    soi = table["soi_offsets_deg"]
-    m = rows & ~jnp.any(jnp.isnan(soi), axis=-1)
-    i = jnp.max(jnp.where(m, jnp.arange(soi.shape[0]), -1))
-    out["rcs_soi_offsets_deg"] = jnp.where(i >= 0, soi[jnp.clip(i, 0)], jnp.nan)
-    w = table["bus_loss"]
-    out["bus_ok"] = jnp.where(jnp.any((t >= w[:, 0]) & (t < w[:, 1])), 0.0, 1.0)
-    return out
+MODES = ("fused", "host")
 
 
-def _ccm_alive(params, scen, t):
-    """(K,) the control modules the ECS still hears from (it is made of them)."""
-    dead, _ = plant.faults.active(scen.faults, t, plant.faults.CCM_DROPOUT, params.n_ccm)
-    return ~dead
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Health:
+    """(B,) failed flags, the step at the start of the failing period, and the commands
+    held in it (for the replay that names the stage)."""
+    failed: jnp.ndarray
+    fail_step: jnp.ndarray
+    fail_cmd: PlantInputs
 
 
-def sensors_of(state: plant.PlantState) -> dict:
-    """What the controller reads from the plant (one scenario)."""
-    c = state.cycle
-    return {"values": state.sensed, "valid": state.valid, "diag": state.diag,
-            "pmax_bar": c.last_pmax / BAR, "pmax_deg": jnp.degrees(c.last_pmax_angle),
-            "imep_bar": c.last_imep / BAR, "cycles": c.cycles}
+@dataclasses.dataclass(frozen=True)
+class WindowLayout:
+    """Static layout of the crank-angle windows: per window its length in steps and its
+    signals (with their widths); per-scenario start steps are data."""
+    steps: tuple[int, ...]
+    signals: tuple[tuple[str, ...], ...]
 
 
-def frame(params: plant.PlantParams, s: plant.PlantState, inputs: plant.PlantInputs, fuel_cmd) -> dict:
-    """One recorded sample (one scenario): the DESIGN.md signals and the per-cycle values."""
-    _, vol, g = piston(params, s.crank - params.tdc_angle)
-    p = s.mass * params.gas_r * s.temp / vol
-    p_scav, _, p_exh, _ = boundary(params, s.load)
-    fb = s.fb_out
-    sl = plant.feedback.channel_slices(params.n_cyl)
-    return {
-        "speed_rpm": s.omega / RPM, "crank_deg": jnp.degrees(s.crank), "rail_p_bar": s.rail_p / BAR,
-        "pilot_rail_p_bar": s.pilot_p / BAR, "scav_p_bar": fb[sl["scav"]][0], "exh_rec_p_bar": fb[sl["exh_rec"]][0],
-        "tc_speed_rpm": fb[sl["tc_speed"]][0], "servo_oil_p_bar": fb[sl["servo_oil"]][0],
-        "torque_ind_knm": induced_torque(params, p, p_scav, g) / 1e3, "fuel_cmd_pct": 100.0 * fuel_cmd,
-        "fcv_pct": inputs.fcv_pct, "p_cyl_bar": p / BAR, "ev_pos_pct": fb[sl["ev_pos"]],
-        "inj_ms": inputs.inj_dur[:, 0] * 1e3,
-        "cycle_count": s.cycle.cycles, "pmax_bar": s.cycle.last_pmax / BAR,
-        "pmax_deg": jnp.degrees(s.cycle.last_pmax_angle), "imep_bar": s.cycle.last_imep / BAR,
-    }
+def _resolved_vector(params, s, signals):
+    f = resolved_frame(params, s)
+    return jnp.concatenate([jnp.reshape(f[k], (-1,)) for k in signals])
 
 
-@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs"))
-def _fused_chunk(params, scen, table, load_scale, carry, controller, n_records, per_record, n_ecs):
+def _where_b(mask, a, b):
+    """Per scenario: a where mask (B,) else b, for every leaf."""
+    return jax.tree.map(lambda x, y: jnp.where(jnp.reshape(mask, (-1,) + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
+    """One ECS period of plant steps with held commands, for the batch. Returns the new
+    plant carry (state, health, window buffers), the controller inputs at its end and the
+    per-scenario relief-valve flags (B, 2) of the period."""
+    state0, hl, bufs = plant_carry
     step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i))
 
+    def one(s, _):
+        s = step_b(scen, s, cmd)
+        ys = tuple(jax.vmap(lambda x: _resolved_vector(params, x, sig))(s) for sig in layout.signals)
+        return s, (ys, s.relief > 0.0)
+
+    state, (ys, relief) = lax.scan(one, state0, None, length=n_ecs)
+    ok = jax.vmap(healthy)(state) & ~hl.failed
+    newly = ~ok & ~hl.failed
+    state = _where_b(ok, state, state0)
+    hl = Health(failed=~ok, fail_step=jnp.where(newly, state0.step, hl.fail_step),
+                fail_cmd=_where_b(newly, cmd, hl.fail_cmd))
+    new_bufs = []
+    for buf, y, start in zip(bufs, ys, win_start):
+        # step number of each sample minus the window's first step; outside: dropped
+        idx = state0.step[:, None] + 1 + jnp.arange(n_ecs)[None, :] - start[:, None]
+        idx = jnp.where((idx >= 0) & (idx < buf.shape[1]) & ok[:, None], idx, buf.shape[1])
+        rows = jnp.broadcast_to(jnp.arange(buf.shape[0])[:, None], idx.shape)
+        new_bufs.append(buf.at[rows, idx].set(jnp.swapaxes(y, 0, 1), mode="drop"))
+    t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
+    x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
+    # relief flags per step (n_ecs, B, 2) -> (B, 2)
+    return (state, hl, tuple(new_bufs)), x, jnp.any(relief, axis=0), t
+
+
+def _merge(template: PlantInputs, cmd, load_scale) -> PlantInputs:
+    """The controller's commands as a full frame: a PlantInputs, or a dict of PlantInputs
+    fields (the rest from the engine file's nominal frame); the load is the scenario's."""
+    if isinstance(cmd, dict):
+        unknown = set(cmd) - {f.name for f in dataclasses.fields(PlantInputs)}
+        if unknown:
+            raise ScenarioError(f"controller: unknown command fields {sorted(unknown)}")
+        cmd = dataclasses.replace(template, **cmd)
+    return dataclasses.replace(cmd, load_scale=load_scale, hold_speed=load_scale * 0.0)
+
+
+def _status(controller, ctrl) -> dict:
+    """The controller's status for the records (mode, alarms, fuel command, ...); a
+    controller without `status` records none."""
+    return dict(controller.status(ctrl)) if hasattr(controller, "status") else {}
+
+
+def _record(params, state, cmd, status, relief, failed):
+    return {**jax.vmap(lambda s: plant_frame(params, s))(state), **command_frame(cmd),
+            **{f"ecs_{k}" if k in ("mode",) else k: v for k, v in status.items()},
+            "relief_open": relief, "failed": failed}
+
+
+@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout"))
+def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
+                 per_record, n_ecs, layout):
     def ecs_period(carry, _):
-        # the plant runs the held commands for one ECS period, then the ECS reads the
-        # sensors at the end of it and sets the commands for the next
-        state, ctrl, cmd = carry
-        state, _ = lax.scan(lambda s, _: (step_b(scen, s, cmd), None), state, None, length=n_ecs)
-        t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
-        x = jax.vmap(lambda s, sc, tb: {**sensors_of(s), **_rcs(tb, t), "ccm_alive": _ccm_alive(params, sc, t)})(
-            state, scen, table)
-        ctrl, cmd = controller.step(ctrl, x, t)
-        cmd = dataclasses.replace(cmd, load_scale=load_scale, hold_speed=jnp.zeros_like(load_scale))
-        return (state, ctrl, cmd), None
+        plant_carry, ctrl, cmd = carry
+        plant_carry, x, relief, t = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
+        ctrl, new = controller.step(ctrl, x, t)
+        return (plant_carry, ctrl, _merge(template, new, load_scale)), relief
 
     def record(carry, _):
-        carry, _ = lax.scan(ecs_period, carry, None, length=per_record)
-        state, ctrl, cmd = carry
-        return carry, jax.vmap(lambda s, i, f: frame(params, s, i, f))(state, cmd, ctrl.fuel_cmd)
+        carry, relief = lax.scan(ecs_period, carry, None, length=per_record)
+        (state, hl, _), ctrl, cmd = carry
+        return carry, _record(params, state, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
 
     return lax.scan(record, carry, None, length=n_records)
 
 
-class Results:
-    """Decimated records of a batch: `timeseries()`, `cycles()`, `scenarios()`."""
+@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers"))
+def _host_period(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout,
+                 packers):
+    """Host mode: one dispatch per ECS period, one array in (the packed commands) and one
+    out (the packed controller inputs, plant record, relief and failure flags)."""
+    cmd_packer, out_packer = packers
+    cmd = _merge(template, cmd_packer.unpack(cmd_in, jnp), load_scale)
+    plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
+    state, hl, _ = plant_carry
+    out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,
+           "failed": hl.failed}
+    return plant_carry, out_packer.pack(out, jnp, dtype=params.dt_s.dtype)
 
-    def __init__(self, spec: EngineSpec, batch, t_s: np.ndarray, records: dict, dt_s: float):
-        self.spec, self.batch, self.t_s, self.records, self.dt_s = spec, batch, t_s, records, dt_s
 
-    @property
-    def names(self):
-        return self.batch.names
+def _pad_rows(tree, n):
+    """Repeat the last scenario n times (fills the batch to a multiple of the devices)."""
+    if n == 0:
+        return tree
+    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)
 
-    def scenarios(self) -> pd.DataFrame:
-        s = self.batch.scenarios
-        return pd.DataFrame({"scenario": [x.name for x in s], "duration_s": [x.duration_s for x in s],
-                             "crank_deg": [x.initial.crank_deg for x in s],
-                             "speed_rpm": [x.initial.speed_rpm for x in s], "seed": [x.seed for x in s],
-                             "n_faults": [len(x.faults) for x in s]})
 
-    def _columns(self, keys):
-        """(B, T) arrays by column name; per-cylinder/pump signals split to `<name>_<i>`."""
-        cols = {}
-        for k in keys:
-            v = self.records[k]
-            if v.ndim == 2:
-                cols[k] = v
-            else:
-                cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
-        return cols
-
-    def timeseries(self) -> pd.DataFrame:
-        """scenario, t_s, one column per signal (per cylinder/pump: `<name>_<i>`), each
-        scenario up to its own duration."""
-        keys = [k for k in self.records if k not in ("cycle_count", "pmax_bar", "pmax_deg", "imep_bar")]
-        cols = self._columns(keys)
-        frames = []
-        for b, name in enumerate(self.names):
-            keep = self.t_s <= self.batch.duration_s[b] + 1e-9
-            frames.append(pd.DataFrame({"scenario": name, "t_s": self.t_s[keep],
-                                        **{k: v[b, keep] for k, v in cols.items()}}))
-        return pd.concat(frames, ignore_index=True)
-
-    def cycles(self) -> pd.DataFrame:
-        """Per scenario and revolution (as the ECS's signal processor reports them, sampled
-        at the record rate): pmax_bar_<i>, pmax_deg_<i>, imep_bar_<i>."""
-        count = self.records["cycle_count"].min(axis=2)            # completed by every cylinder
-        rows = []
-        for b, name in enumerate(self.names):
-            change = np.flatnonzero(np.diff(count[b]) > 0) + 1
-            for r in change:
-                if self.t_s[r] > self.batch.duration_s[b] + 1e-9 or count[b, r] < 1:
-                    continue
-                row = {"scenario": name, "cycle": int(count[b, r]), "t_s": float(self.t_s[r])}
-                for k in ("pmax_bar", "pmax_deg", "imep_bar"):
-                    for j, v in enumerate(self.records[k][b, r]):
-                        row[f"{k}_{j + 1}"] = float(v)
-                rows.append(row)
-        return pd.DataFrame(rows)
+def _window_starts(windows, names, b, dt_s):
+    starts = []
+    for w in windows:
+        s = np.full((b,), -(2 ** 30), np.int32)       # never: all samples dropped
+        for i, name in enumerate(names):
+            if w.scenarios is None or name in w.scenarios:
+                s[i] = round(w.t_on_s / dt_s)
+        starts.append(s)
+    return tuple(starts)
 
 
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
              record_hz: float = 100.0, mode: str = "fused", devices=None, progress=None,
-             dtype="float32", chunk_s: float = 10.0) -> Results:
-    """Run scenarios against a controller (default: the reference ECS). Fused mode only
-    so far; see the module docstring for what is still missing."""
+             dtype="float32", chunk_s: float = 10.0, windows=()) -> Results:
+    """Run scenarios against a controller (default: the reference ECS).
+
+    mode "fused" traces `controller.step` into the plant scan (pure JAX); "host" calls it
+    in Python once per ECS period with NumPy arrays. `devices`: None for all local
+    devices, an int for the first n. `windows`: `es.Window`s of crank-angle resolved
+    records (every plant step). `progress`: a callable taking the fraction done, or True
+    for a progress bar on stderr."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
-    if mode != "fused":
-        raise ScenarioError(f"mode: only 'fused' is implemented so far, got {mode!r}")
+    if mode not in MODES:
+        raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     n_ecs = round(ecs_period_s / dt_s)
     if n_ecs < 1 or not math.isclose(n_ecs * dt_s, ecs_period_s, rel_tol=1e-9):
         raise ScenarioError(f"ecs_period_s: must be a whole number of plant steps ({dt_s} s), got {ecs_period_s}")
-    per_record = max(1, round(1.0 / (record_hz * ecs_period_s)))
+    per_record = round(1.0 / (record_hz * ecs_period_s)) if record_hz > 0 else 0
+    if per_record < 1 or not math.isclose(per_record * ecs_period_s * record_hz, 1.0, rel_tol=1e-6):
+        raise ScenarioError(f"record_hz: the record period must be a whole number of ECS periods "
+                            f"({ecs_period_s} s), got {record_hz} Hz")
+    try:
+        devs = pick_devices(devices)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
     batch = make_batch(spec, params, scenarios)
+    windows = tuple(windows)
+    for w in windows:
+        if not isinstance(w, Window):
+            raise ScenarioError(f"windows: expected es.Window, got {type(w).__name__}")
+        w.check(batch.names, float(batch.duration_s.max()))
     controller = controller or ReferenceECS(spec, params, ecs_period_s)
-    b = len(batch.names)
+    n_real = len(batch.names)
+    b = -(-n_real // len(devs)) * len(devs)
     rec_dt = per_record * n_ecs * dt_s
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))
+
+    fdt = params.dt_s.dtype
     table = {"t_s": batch.commands.t_s, **batch.commands.values,
              "soi_offsets_deg": batch.commands.soi_offsets_deg, "bus_loss": batch.bus_loss}
-    table = jax.tree.map(lambda a: jnp.asarray(a, params.dt_s.dtype), table)
-    load = jnp.asarray(batch.load_scale)
-    inputs = plant.stack([plant.nominal_inputs(spec, fcv_pct=0.0, dtype=dtype)] * b)
-    inputs = dataclasses.replace(inputs, load_scale=load)
-    carry = (batch.state, controller.init(spec, b), inputs)
+    table = jax.tree.map(lambda a: np.asarray(a, fdt), table)
+    layout = WindowLayout(steps=tuple(int(round((w.t_off_s - w.t_on_s) / dt_s)) for w in windows),
+                          signals=tuple(tuple(w.signals) for w in windows))
+    pad = b - n_real
+    scen, state0, table = _pad_rows((batch.scen, batch.state, table), pad)
+    load = _pad_rows(np.asarray(batch.load_scale), pad)
+    win_start = _window_starts(windows, batch.names + ("",) * pad, b, dt_s)
+    template = plant.nominal_inputs(spec, fcv_pct=0.0, dtype=dtype)
+    template_b = plant.stack([template] * b)
+    inputs = dataclasses.replace(template_b, load_scale=jnp.asarray(load))
+    one_state = jax.tree.map(lambda x: x[0], batch.state)
+    width = lambda sig: sum(int(np.prod(np.shape(resolved_frame(params, one_state)[k]))) for k in sig)
+    bufs = tuple(jnp.full((b, n, width(sig)), jnp.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
+    hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs)
+
+    sharding = batch_sharding(devs)
+    scen, table, template_b, load, win_start, state0, hl, bufs = shard(
+        (scen, table, template_b, load, win_start, state0, hl, bufs), sharding)
+    plant_carry = (state0, hl, bufs)
+    ctrl = controller.init(spec, b)
+    if mode == "fused":
+        ctrl, inputs = shard((ctrl, inputs), sharding)
+
+    bar = _progress(progress, n_total)
+    t_start = time.perf_counter()
     pieces, done = [], 0
-    while done < n_total:
-        carry, rec = _fused_chunk(params, batch.scen, table, load, carry, controller=controller,
-                                  n_records=n_chunk, per_record=per_record, n_ecs=n_ecs)
-        pieces.append(jax.tree.map(np.asarray, rec))
-        done += n_chunk
-        if progress is not None:
-            progress(min(done, n_total) / n_total)
-    # the scan stacks time first: (T, B, ...) -> (B, T, ...)
-    records = {k: np.swapaxes(np.concatenate([p[k] for p in pieces], axis=0)[:n_total], 0, 1) for k in pieces[0]}
+    if mode == "fused":
+        carry = (plant_carry, ctrl, inputs)
+        while done < n_total:
+            carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
+                                      controller=controller, n_records=n_chunk, per_record=per_record,
+                                      n_ecs=n_ecs, layout=layout)
+            pieces.append(jax.tree.map(lambda a: np.asarray(a), rec))
+            done += n_chunk
+            bar(min(done, n_total))
+        plant_carry = carry[0]
+        records = {k: np.swapaxes(np.concatenate([p[k] for p in pieces], axis=0)[:n_total], 0, 1)
+                   for k in pieces[0]}
+    else:
+        plant_carry, records = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
+                                          plant_carry, n_total, per_record, n_ecs, layout, bar)
+    wall_s = time.perf_counter() - t_start
+    state, hl, bufs = plant_carry
+    records = {k: v[:n_real] for k, v in records.items()}
+    failures = _failures(params, batch, state, hl, n_real, n_ecs)
     t_s = (np.arange(n_total) + 1) * rec_dt
-    return Results(spec, batch, t_s, records, dt_s)
+    crank = [(w, np.asarray(buf)[:n_real]) for w, buf in zip(windows, bufs)]
+    return Results(spec, batch, t_s, records, dt_s=dt_s, failures=failures, windows=crank,
+                   alarm_names=tuple(getattr(controller, "alarm_names", ())),
+                   mode_names=dict(getattr(controller, "mode_names", {})),
+                   run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz, "dtype": str(fdt),
+                        "devices": len(devs), "device_kind": devs[0].device_kind, "wall_s": wall_s,
+                        "controller": type(controller).__name__})
+
+
+def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
+               per_record, n_ecs, layout, bar):
+    """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
+    template_np = jax.tree.map(np.asarray, template_b)
+    load_np = np.asarray(load)
+    cmd = _merge(template_np, template_np, load_np)
+    cmd_packer = Packer.of(cmd)
+    shape_x = jax.eval_shape(lambda pc: _period(params, scen, table, pc, cmd, n_ecs, layout, win_start)[1],
+                             plant_carry)
+    state = plant_carry[0]
+    b = load_np.shape[0]
+    out_like = {"x": shape_x, "frame": jax.eval_shape(jax.vmap(lambda s: plant_frame(params, s)), state),
+                "relief_open": jax.ShapeDtypeStruct((b, 2), bool), "failed": jax.ShapeDtypeStruct((b,), bool)}
+    out_packer = Packer.of(out_like)
+    fdt = np.dtype(params.dt_s.dtype)
+    dt = float(params.dt_s)
+    samples, relief_acc = [], np.zeros((b, 2), bool)
+    for k in range(n_total * per_record):
+        cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
+        plant_carry, out = _host_period(params, scen, table, template_b, load, win_start, plant_carry, cmd_in,
+                                        n_ecs=n_ecs, layout=layout, packers=(cmd_packer, out_packer))
+        out = out_packer.unpack(np.asarray(out), np)
+        t = (k + 1) * n_ecs * dt
+        ctrl, new = controller.step(ctrl, out["x"], t)
+        cmd = _merge(template_np, jax.tree.map(np.asarray, new) if not isinstance(new, dict)
+                     else {f: np.asarray(v) for f, v in new.items()}, load_np)
+        relief_acc |= out["relief_open"]
+        if (k + 1) % per_record == 0:
+            status = jax.tree.map(np.asarray, _status(controller, ctrl))
+            samples.append({**out["frame"], **command_frame(cmd),
+                            **{f"ecs_{k2}" if k2 == "mode" else k2: v for k2, v in status.items()},
+                            "relief_open": relief_acc, "failed": out["failed"]})
+            relief_acc = np.zeros((b, 2), bool)
+            bar(len(samples))
+    records = {key: np.stack([s[key] for s in samples], axis=1) for key in samples[0]}
+    return plant_carry, records
+
+
+def _failures(params, batch, state, hl, n_real, n_ecs) -> dict:
+    """name -> Failure for the scenarios that were stopped, with the replayed step and stage."""
+    failed = np.asarray(hl.failed)[:n_real]
+    out = {}
+    for i in np.flatnonzero(failed):
+        one = lambda tree: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[i]), tree)
+        step, stage, detail = diagnose(params, one(batch.scen), one(state), one(hl.fail_cmd), n_ecs)
+        fail_step = step if step is not None else int(np.asarray(hl.fail_step)[i]) + n_ecs
+        out[batch.names[i]] = Failure(t_s=fail_step * float(params.dt_s), stage=stage, detail=detail)
+    return out
+
+
+def _progress(progress, total):
+    if progress is True:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=total, unit="rec", leave=False)
+
+        def update(n, _last=[0]):
+            bar.update(n - _last[0])
+            _last[0] = n
+            if n >= total:
+                bar.close()
+        return update
+    if callable(progress):
+        return lambda n: progress(n / total)
+    return lambda n: None

@@ -10,6 +10,7 @@ alarms on CCM loss, diesel/gas transfer, start retry, alarms and events.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -124,9 +125,20 @@ class ReferenceECS:
                         gov_integ=z, rail_integ=z + 30.0, rail_owner=jnp.zeros((batch_size,), jnp.int32),
                         rail_host_dead_s=z, fcv_pct=z, fuel_cmd=z, speed_rpm=z, rail_set_bar=z + 600.0)
 
+    alarm_names = ()
+    mode_names = MODE_NAMES
+
+    def status(self, state):
+        return {"mode": state.mode, "fuel_cmd_pct": 100.0 * state.fuel_cmd}
+
     def step(self, state: ECSState, sensors: dict, t_s):
-        one = lambda s, x: _step(self.plant_params, self.params, self.period_s, s, x)
-        return jax.vmap(one)(state, sensors)
+        return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
+
+
+@partial(jax.jit, static_argnames=("period",))
+def _batched_step(pp, ep, period, state, sensors):
+    """Jitted, so host mode's call on NumPy arrays is one dispatch (inlined when fused)."""
+    return jax.vmap(lambda s, x: _step(pp, ep, period, s, x))(state, sensors)
 
 
 def _latest(new, old):

@@ -1,0 +1,43 @@
+"""Devices: on CPU one JAX host device per core (set up when the package is imported, so
+users need no XLA flags), and the scenario axis sharded over the devices a run uses."""
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+
+def configure_cpu_devices() -> None:
+    """One CPU device per core, unless the user chose (ENGINESIM_CPU_DEVICES, XLA_FLAGS)
+    or JAX's backends already started (then the count is left as it is)."""
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    n = int(os.environ.get("ENGINESIM_CPU_DEVICES", os.cpu_count() or 1))
+    try:
+        jax.config.update("jax_num_cpu_devices", max(1, n))
+    except RuntimeError:
+        pass        # backends already initialised by the importer: keep their devices
+
+
+def pick_devices(devices=None) -> list:
+    """None: all local devices; an int: the first n; or a list of jax devices."""
+    local = jax.local_devices()
+    if devices is None:
+        return local
+    if isinstance(devices, int) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices: {devices} requested, {len(local)} local devices available")
+        return local[:devices]
+    return list(devices)
+
+
+def batch_sharding(devices: list) -> NamedSharding:
+    """Leading (scenario) axis split over the devices."""
+    return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
+
+
+def shard(tree, sharding: NamedSharding):
+    """Place every leaf with a leading batch axis on the devices, split along it."""
+    return jax.tree.map(lambda x: jax.device_put(x, sharding), tree)

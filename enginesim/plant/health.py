@@ -1,0 +1,78 @@
+"""Numerical health of a scenario: a scenario whose state goes non-finite, or whose gas
+mass, temperature or rail pressure goes negative, is stopped by the driver; `diagnose`
+replays its last period step by step to name the step and the pipeline stage where it
+went wrong."""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .inputs import PlantInputs
+from .params import PlantParams
+from .scenario import ScenarioParams
+from .state import PlantState
+from .step import step
+
+# state fields by the pipeline stage that writes them (DESIGN.md "The plant step")
+STAGES = (
+    ("actuation", ("ev_lift", "gav_pos")),
+    ("fuel", ("rail_p", "pilot_p", "inj_elapsed", "pil_elapsed", "gas_p", "gas_quality", "gas_unburnt",
+              "heat_rate")),
+    ("cylinders", ("mass", "temp")),
+    ("mechanics", ("omega", "crank", "load")),
+    ("feedback", ("fb_out",)),
+    ("sensors", ("sensed",)),
+    ("evaluation", ("cycle",)),
+)
+POSITIVE = ("mass", "temp")
+NON_NEGATIVE = ("rail_p", "pilot_p")
+
+
+def _field_ok(name, value):
+    ok = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(value)
+                              if jnp.issubdtype(x.dtype, jnp.floating)]))
+    if name in POSITIVE:
+        ok &= jnp.all(value > 0.0)
+    if name in NON_NEGATIVE:
+        ok &= jnp.all(value >= 0.0)
+    return ok
+
+
+def healthy(state: PlantState):
+    """One scenario: True while every integrated quantity is finite and physical. The
+    sums propagate any NaN/inf, so a few reductions cover every field."""
+    total = sum(jnp.sum(getattr(state, f)) for _, fields in STAGES[:4] for f in fields)
+    return (jnp.isfinite(total) & jnp.isfinite(jnp.sum(state.sensed)) & jnp.all(state.mass > 0.0)
+            & jnp.all(state.temp > 0.0) & (state.rail_p >= 0.0) & (state.pilot_p >= 0.0))
+
+
+def first_bad_stage(state: PlantState) -> tuple[str, list[str]] | None:
+    """The earliest pipeline stage whose outputs are not healthy, and those outputs."""
+    for stage, fields in STAGES:
+        bad = [f for f in fields if not bool(_field_ok(f, getattr(state, f)))]
+        if bad:
+            return stage, bad
+    return None
+
+
+_step = jax.jit(step)
+
+
+def diagnose(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
+             n_steps: int) -> tuple[int | None, str, str]:
+    """Replay up to n_steps from a healthy state (one scenario) with the held commands;
+    returns (the step number of the first unhealthy state, its stage, a detail naming the
+    bad outputs and any non-finite command fields)."""
+    names = [f.name for f in dataclasses.fields(inputs)]
+    bad_cmd = [n for n in names if not np.all(np.isfinite(np.asarray(getattr(inputs, n))))]
+    note = f"; non-finite commands: {', '.join(bad_cmd)}" if bad_cmd else ""
+    for _ in range(n_steps):
+        nxt = _step(params, scen, state, inputs)
+        if not bool(healthy(nxt)):
+            stage, fields = first_bad_stage(nxt) or ("unknown", [])
+            return int(nxt.step), stage, f"bad {', '.join(fields) or 'state'}{note}"
+        state = nxt
+    return None, "unknown", f"not reproduced in the replay{note}"

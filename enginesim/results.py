@@ -1,0 +1,292 @@
+"""Results of a run: tables built from the decimated records (`timeseries`, `cycles`,
+`events`, `scenarios`, `crank`), written to and read back from a results directory
+(DESIGN.md "Results directory"). Every file is written atomically (a temporary name, then
+a rename); `manifest.json` goes last, so a directory with a manifest is complete."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .records import CYCLE_KEYS, signal_order
+
+# records that are not timeseries columns
+_NOT_SIGNALS = set(CYCLE_KEYS) | {"alarms", "relief_open", "failed"}
+RAILS = ("main", "pilot")
+SCENARIOS_PER_FILE = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class Failure:
+    """A scenario stopped because its state went non-finite or unphysical."""
+    t_s: float
+    stage: str
+    detail: str
+
+
+class _Tables:
+    """The table API shared by fresh and stored results."""
+
+    def scenarios(self) -> pd.DataFrame:
+        return self._table("scenarios")
+
+    def timeseries(self) -> pd.DataFrame:
+        """scenario, t_s, one column per signal (per cylinder/pump: `<name>_<i>`), each
+        scenario up to its own duration (or its failure)."""
+        return self._table("timeseries")
+
+    def cycles(self) -> pd.DataFrame:
+        """Per scenario and revolution, as the ECS's signal processor reports them:
+        pmax_bar_<i>, pmax_deg_<i>, imep_bar_<i>."""
+        return self._table("cycles")
+
+    def events(self) -> pd.DataFrame:
+        """scenario, t_s, source (scenario, rcs, ecs, plant, driver), code, state (on/off
+        or empty), detail; in time order per scenario."""
+        return self._table("events")
+
+    def crank(self) -> pd.DataFrame:
+        """Crank-angle resolved records of the requested windows: scenario, window, step,
+        t_s and the window's signals at every plant step."""
+        return self._table("crank")
+
+    @property
+    def failed(self) -> list[str]:
+        s = self.scenarios()
+        return list(s.scenario[s.status == "failed"])
+
+    def write(self, path) -> Path:
+        """Write the results directory; returns its path."""
+        out = Path(path)
+        (out / "timeseries").mkdir(parents=True, exist_ok=True)
+        ts = self.timeseries()
+        names = list(self.scenarios().scenario)
+        for old in (out / "timeseries").glob("part-*.parquet"):
+            old.unlink()
+        for k in range(0, max(len(names), 1), SCENARIOS_PER_FILE):
+            part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
+            _write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
+        for name in ("scenarios", "cycles", "events", "crank"):
+            _write_parquet(self._table(name), out / f"{name}.parquet")
+        _write_atomic(out / "manifest.json", json.dumps(self.manifest(), indent=2, default=str).encode())
+        return out
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _write_parquet(df: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp)
+    os.replace(tmp, path)
+
+
+def _git_revision() -> str | None:
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                           text=True, timeout=5)
+        return r.stdout.strip() or None if r.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _versions() -> dict:
+    import jax
+
+    from . import __version__
+    return {"enginesim": __version__, "jax": jax.__version__, "numpy": np.__version__, "pandas": pd.__version__,
+            "pyarrow": pa.__version__}
+
+
+class Results(_Tables):
+    """A run's records: (B, T, ...) arrays at the record rate, per-scenario failures,
+    crank-angle window buffers and the controller's alarm and mode names."""
+
+    def __init__(self, spec, batch, t_s, records, *, dt_s, failures=None, windows=(), alarm_names=(),
+                 mode_names=None, run=None, campaign=None):
+        self.spec, self.batch, self.t_s, self.records, self.dt_s = spec, batch, t_s, records, dt_s
+        self.failures = failures or {}
+        self.windows = list(windows)
+        self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
+        self.run, self.campaign = dict(run or {}), campaign
+        self._cache = {}
+
+    @property
+    def names(self):
+        return self.batch.names
+
+    def _table(self, name):
+        if name not in self._cache:
+            self._cache[name] = getattr(self, f"_build_{name}")()
+        return self._cache[name].copy()
+
+    def _end(self, b):
+        """Last recorded time of scenario b: its duration, or where it failed."""
+        end = float(self.batch.duration_s[b])
+        f = self.failures.get(self.names[b])
+        return min(end, f.t_s) if f else end
+
+    def _keep(self, b):
+        return self.t_s <= self._end(b) + 1e-9
+
+    def _build_scenarios(self):
+        s = self.batch.scenarios
+        f = [self.failures.get(x.name) for x in s]
+        return pd.DataFrame({
+            "scenario": [x.name for x in s], "duration_s": [x.duration_s for x in s],
+            "crank_deg": [x.initial.crank_deg for x in s], "speed_rpm": [x.initial.speed_rpm for x in s],
+            "seed": [x.seed for x in s], "n_faults": [len(x.faults) for x in s],
+            "tags": [",".join(x.tags) for x in s],
+            "status": ["failed" if x else "ok" for x in f],
+            "failed_t_s": [x.t_s if x else math.nan for x in f],
+            "failed_stage": [x.stage if x else "" for x in f], "failed_detail": [x.detail if x else "" for x in f]})
+
+    def _build_timeseries(self):
+        cols = {}
+        for k in signal_order(self.records):
+            v = self.records[k]
+            if k in _NOT_SIGNALS:
+                continue
+            if v.ndim == 2:
+                cols[k] = v
+            else:
+                cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
+        frames = []
+        for b, name in enumerate(self.names):
+            keep = self._keep(b)
+            frames.append(pd.DataFrame({"scenario": name, "t_s": self.t_s[keep], **{k: v[b, keep] for k, v in cols.items()}}))
+        return pd.concat(frames, ignore_index=True)
+
+    def _build_cycles(self):
+        count = self.records["cycle_count"].min(axis=2)            # completed by every cylinder
+        rows = []
+        for b, name in enumerate(self.names):
+            keep = self._keep(b)
+            for r in np.flatnonzero(np.diff(count[b]) > 0) + 1:
+                if not keep[r] or count[b, r] < 1:
+                    continue
+                row = {"scenario": name, "cycle": int(count[b, r]), "t_s": float(self.t_s[r])}
+                for k in ("pmax_bar", "pmax_deg", "imep_bar"):
+                    for j, v in enumerate(self.records[k][b, r]):
+                        row[f"{k}_{j + 1}"] = float(v)
+                rows.append(row)
+        cols = ["scenario", "cycle", "t_s"] + [f"{k}_{j + 1}" for k in ("pmax_bar", "pmax_deg", "imep_bar")
+                                               for j in range(self.spec.n_cyl)]
+        return pd.DataFrame(rows, columns=cols)
+
+    def _build_events(self):
+        rows = []
+        add = lambda name, t, source, code, state="", detail="": rows.append(
+            {"scenario": name, "t_s": float(t), "source": source, "code": code, "state": state, "detail": detail})
+        for b, sc in enumerate(self.batch.scenarios):
+            end = self._end(b)
+            for f in sc.faults:
+                add(sc.name, f.t_on_s, "scenario", type(f).__name__, "on", _describe(f))
+                if math.isfinite(getattr(f, "t_off_s", math.inf)) and f.t_off_s <= end:
+                    add(sc.name, f.t_off_s, "scenario", type(f).__name__, "off", _describe(f))
+            for c in sc.commands:
+                if c.t_s <= end:
+                    add(sc.name, c.t_s, "rcs", "command", "", _describe(c, skip=("t_s",)))
+            keep = self._keep(b)
+            t = self.t_s[keep]
+            if "ecs_mode" in self.records:
+                mode = self.records["ecs_mode"][b, keep]
+                for r in np.flatnonzero(np.r_[True, mode[1:] != mode[:-1]]):
+                    add(sc.name, t[r], "ecs", "mode", "", self.mode_names.get(int(mode[r]), str(int(mode[r]))))
+            if "alarms" in self.records:
+                _edges(self.records["alarms"][b, keep], t, self.alarm_names,
+                       lambda tt, code, state: add(sc.name, tt, "ecs", code, state))
+            _edges(self.records["relief_open"][b, keep], t, [f"relief_valve_{r}_rail" for r in RAILS],
+                   lambda tt, code, state: add(sc.name, tt, "plant", code, state))
+            if sc.name in self.failures:
+                f = self.failures[sc.name]
+                add(sc.name, f.t_s, "driver", "scenario_failed", "on", f"{f.stage}: {f.detail}")
+        df = pd.DataFrame(rows, columns=["scenario", "t_s", "source", "code", "state", "detail"])
+        order = {n: i for i, n in enumerate(self.names)}
+        return (df.assign(_o=df.scenario.map(order)).sort_values(["_o", "t_s"], kind="stable")
+                .drop(columns="_o").reset_index(drop=True))
+
+    def _build_crank(self):
+        frames = []
+        for k, (w, buf) in enumerate(self.windows):
+            start = round(w.t_on_s / self.dt_s)
+            steps = start + 1 + np.arange(buf.shape[1])
+            cols, i = {}, 0
+            one = _signal_widths(self.spec)
+            for sig in w.signals:
+                n = one[sig]
+                names = [sig] if n == 1 else [f"{sig}_{j + 1}" for j in range(n)]
+                for j, col in enumerate(names):
+                    cols[col] = buf[:, :, i + j]
+                i += n
+            for b, name in enumerate(self.names):
+                if w.scenarios is not None and name not in w.scenarios:
+                    continue
+                keep = steps * self.dt_s <= self._end(b) + 1e-9
+                frames.append(pd.DataFrame({"scenario": name, "window": k, "step": steps[keep],
+                                            "t_s": steps[keep] * self.dt_s, **{c: v[b, keep] for c, v in cols.items()}}))
+        if not frames:
+            return pd.DataFrame(columns=["scenario", "window", "step", "t_s"])
+        return pd.concat(frames, ignore_index=True)
+
+    def manifest(self) -> dict:
+        return {"complete": True, "campaign": self.campaign, "engine": self.spec.name,
+                "engine_hash": self.spec.digest(), "versions": _versions(), "git_revision": _git_revision(),
+                "dt_s": self.dt_s, **self.run, "seeds": {s.name: s.seed for s in self.batch.scenarios},
+                "scenarios": len(self.names), "failed": sorted(self.failures),
+                "alarm_names": list(self.alarm_names), "windows": [dataclasses.asdict(w) for w, _ in self.windows]}
+
+
+def _signal_widths(spec) -> dict:
+    c = spec.n_cyl
+    return {"crank_deg": 1, "speed_rpm": 1, "rail_p_bar": 1, "p_cyl_bar": c, "v_cyl_l": c, "heat_rate_kw": c}
+
+
+def _edges(flags, t, names, add):
+    """on/off events where a (T, N) flag array changes (on at the first sample if set)."""
+    flags = np.asarray(flags, bool)
+    if flags.ndim == 1:
+        flags = flags[:, None]
+    prev = np.zeros_like(flags[:1])
+    change = np.concatenate([prev, flags], axis=0)
+    for r, j in zip(*np.nonzero(change[1:] != change[:-1])):
+        add(t[r], names[j] if j < len(names) else f"alarm_{j}", "on" if flags[r, j] else "off")
+
+
+def _describe(obj, skip=("t_on_s", "t_off_s")) -> str:
+    return ", ".join(f"{f.name}={getattr(obj, f.name)}" for f in dataclasses.fields(obj)
+                     if f.name not in skip and getattr(obj, f.name) is not None)
+
+
+class StoredResults(_Tables):
+    """A results directory read back (`es.open_results`)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        m = self.path / "manifest.json"
+        if not m.is_file():
+            raise FileNotFoundError(f"{self.path}: not a complete results directory (no manifest.json)")
+        self._manifest = json.loads(m.read_text())
+
+    def manifest(self) -> dict:
+        return dict(self._manifest)
+
+    def _table(self, name):
+        if name == "timeseries":
+            return pq.read_table(self.path / "timeseries").to_pandas()
+        return pd.read_parquet(self.path / f"{name}.parquet")
+
+
+def open_results(path) -> StoredResults:
+    return StoredResults(path)

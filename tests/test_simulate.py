@@ -1,0 +1,190 @@
+"""es.simulate's machinery: host mode equals fused mode, a plain-Python controller in host
+mode, a numerically failing scenario isolated from its batch, a mixed-fault batch equal to
+the same scenarios run one by one, crank-angle windows, results written and read back."""
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import enginesim as es
+from enginesim.ecs import ReferenceECS
+
+WARM = dict(initial=es.Initial(speed_rpm=80.0), commands=[es.Command(t_s=0.0, speed_setpoint_rpm=80.0)])
+
+
+WIN = es.Window(0.8, 2.4, scenarios=("rail_a_lost",))    # two revolutions at 80 rpm
+
+
+def mixed():
+    return [
+        es.Scenario(name="ccm2", duration_s=3.0, faults=[es.faults.CCMDropout(ccm=2, t_on_s=1.0, t_off_s=2.0)], **WARM),
+        es.Scenario(name="rail_a_lost", duration_s=2.5, seed=3,
+                    faults=[es.faults.SensorFault(sensor="rail_p_a", mode="loss", t_on_s=0.5)], **WARM),
+        es.Scenario(name="load_step", duration_s=3.0, faults=[es.faults.LoadStep(t_on_s=1.0, scale=1.3)], **WARM),
+        es.Scenario(name="start", duration_s=3.0, initial=es.Initial(crank_deg=100.0),
+                    commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0)]),
+    ]
+
+
+@pytest.fixture(scope="module")
+def fused():
+    return es.simulate("x62df", mixed(), windows=[WIN])
+
+
+def signal_columns(ts):
+    return [c for c in ts.columns if c not in ("scenario", "t_s")]
+
+
+def test_host_mode_equals_fused_mode(fused):
+    """The same reference ECS called from Python each period: same traces within float32
+    round-off (compiled separately, the two programs round differently)."""
+    host = es.simulate("x62df", mixed(), mode="host", windows=[WIN])
+    a, b = fused.timeseries(), host.timeseries()
+    assert list(a.columns) == list(b.columns) and len(a) == len(b)
+    for col in signal_columns(a):
+        scale = max(float(np.ptp(a[col])), 1.0)
+        assert np.max(np.abs(a[col].values - b[col].values)) <= 2e-3 * scale, col
+    pd.testing.assert_frame_equal(fused.events(), host.events())
+    ca, cb = fused.crank(), host.crank()
+    assert np.allclose(ca.p_cyl_bar_1, cb.p_cyl_bar_1, rtol=1e-3, atol=0.05)
+
+
+def test_mixed_fault_batch_equals_one_by_one(fused):
+    """Each scenario of the mixed batch alone gives the same records (float32 round-off:
+    XLA vectorises a batch of one differently, see the plant's float64 test)."""
+    full = fused.timeseries()
+    for sc in mixed()[:2]:
+        alone = es.simulate("x62df", [sc]).timeseries()
+        part = full[full.scenario == sc.name].reset_index(drop=True)
+        assert len(alone) == len(part)
+        for col in ("speed_rpm", "rail_p_bar", "fcv_pct_1", "inj_ms_3", "p_cyl_bar_2"):
+            scale = max(float(np.ptp(part[col])), 1.0)
+            assert np.max(np.abs(alone[col].values - part[col].values)) <= 2e-3 * scale, (sc.name, col)
+
+
+def test_crank_window_records_every_step(fused, x62):
+    """The window holds one sample per plant step; p and V give a closed p-V loop whose
+    area per cycle is the indicated work (IMEP x swept volume, 5 %)."""
+    c = fused.crank()
+    assert set(c.scenario) == {"rail_a_lost"}
+    assert len(c) == 1600 and np.all(np.diff(c.step) == 1)
+    assert c.t_s.iloc[0] == pytest.approx(0.801) and c.t_s.iloc[-1] == pytest.approx(2.4)
+    swept_l = np.pi / 4 * 0.62 ** 2 * 2.658 * 1e3
+    assert c.v_cyl_l_1.max() - c.v_cyl_l_1.min() == pytest.approx(swept_l, rel=0.01)
+    # one full cycle of cylinder 1: from one crank wrap to the next
+    wraps = np.flatnonzero(np.diff(c.crank_deg.values) < -300.0) + 1
+    one = c.iloc[wraps[0]:wraps[1] + 1]
+    work_j = -np.trapezoid(one.p_cyl_bar_1.values * 1e5, one.v_cyl_l_1.values * 1e-3)
+    cyc = fused.cycles().query("scenario == 'rail_a_lost'")
+    imep = cyc[(cyc.t_s > 0.8) & (cyc.t_s < 2.5)].imep_bar_1.mean()
+    assert abs(work_j) == pytest.approx(imep * 1e5 * swept_l * 1e-3, rel=0.05)
+
+
+class NaNInjector:
+    """The reference ECS, except that scenario `row` gets non-finite FCV commands from t_s
+    on (a controller bug; a NaN timing angle would only never fire)."""
+
+    def __init__(self, inner, row, t_s):
+        self.inner, self.row, self.t_s = inner, row, t_s
+        self.alarm_names, self.mode_names = inner.alarm_names, inner.mode_names
+
+    def __hash__(self):
+        return hash((self.inner, self.row, self.t_s))
+
+    def __eq__(self, other):
+        return isinstance(other, NaNInjector) and (self.inner, self.row, self.t_s) == (other.inner, other.row, other.t_s)
+
+    def init(self, engine, b):
+        return self.inner.init(engine, b)
+
+    def status(self, state):
+        return self.inner.status(state)
+
+    def step(self, state, sensors, t_s):
+        import jax.numpy as jnp
+        state, cmd = self.inner.step(state, sensors, t_s)
+        bad = (jnp.arange(cmd.fcv_pct.shape[0]) == self.row)[:, None] & (t_s >= self.t_s)
+        return state, dataclasses.replace(cmd, fcv_pct=jnp.where(bad, jnp.nan, cmd.fcv_pct))
+
+
+def test_a_failing_scenario_is_stopped_and_spoils_nothing(fused):
+    spec = es.load_engine("x62df")
+    params = es.plant.make_params(spec)
+    ctrl = NaNInjector(ReferenceECS(spec, params), row=2, t_s=1.5)
+    res = es.simulate(spec, mixed(), controller=ctrl, windows=[WIN])
+    s = res.scenarios().set_index("scenario")
+    assert list(s.status) == ["ok", "ok", "failed", "ok"]
+    f = s.loc["load_step"]
+    assert 1.5 <= f.failed_t_s <= 1.52 and f.failed_stage == "fuel" and "fcv_pct" in f.failed_detail
+    ts = res.timeseries()
+    assert ts[ts.scenario == "load_step"].t_s.max() <= 1.52
+    good = ts[ts.scenario != "load_step"].reset_index(drop=True)
+    assert np.isfinite(good[signal_columns(ts)].values).all()
+    ref = fused.timeseries()
+    ref = ref[ref.scenario != "load_step"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(good, ref)                    # the others: bit for bit
+    ev = res.events()
+    assert ((ev.scenario == "load_step") & (ev.code == "scenario_failed")).sum() == 1
+    assert res.failed == ["load_step"]
+
+
+class PlainGovernor:
+    """A controller in plain Python and NumPy (no JAX): fixed FCVs, fuel by a P law on the
+    first speed pickup, one injection duration for all cylinders."""
+
+    def __init__(self, spec, setpoint_rpm):
+        self.speed = spec.sensor_names.index("speed_a")
+        self.setpoint = setpoint_rpm
+        self.n_cyl, self.n_inj = spec.n_cyl, spec.injectors.per_cylinder
+        self.seen = []
+
+    def init(self, engine, batch_size):
+        return {"calls": np.zeros(batch_size, np.int64)}
+
+    def step(self, state, sensors, t_s):
+        self.seen.append(type(sensors["values"]))
+        speed = sensors["values"][:, self.speed]
+        b = speed.shape[0]
+        dur_s = np.clip(0.030 + 0.004 * (self.setpoint - speed), 0.0, 0.045)
+        cmd = {"inj_dur": np.broadcast_to(dur_s[:, None, None], (b, self.n_cyl, self.n_inj)).copy(),
+               "fcv_pct": np.full((b, 2), 55.0)}
+        return {"calls": state["calls"] + 1}, cmd
+
+
+def test_plain_python_controller_in_host_mode(x62):
+    ctrl = PlainGovernor(x62, 80.0)
+    res = es.simulate(x62, [es.Scenario(name="p", duration_s=4.0, initial=es.Initial(speed_rpm=80.0))],
+                      controller=ctrl, mode="host")
+    assert set(ctrl.seen) == {np.ndarray} and len(ctrl.seen) == 400
+    ts = res.timeseries()
+    late = ts[ts.t_s > 2.0]
+    assert late.speed_rpm.mean() == pytest.approx(80.0, abs=4.0)
+    assert late.inj_ms_1.between(1.0, 45.0).all() and (late.fcv_pct_1 == 55.0).all()
+
+
+def test_results_written_and_read_back(fused, tmp_path):
+    out = fused.write(tmp_path / "res")
+    assert sorted(p.name for p in out.iterdir()) == ["crank.parquet", "cycles.parquet", "events.parquet",
+                                                     "manifest.json", "scenarios.parquet", "timeseries"]
+    back = es.open_results(out)
+    for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
+        pd.testing.assert_frame_equal(getattr(back, name)().reset_index(drop=True), getattr(fused, name)(),
+                                      check_dtype=False)
+    m = back.manifest()
+    assert m["engine"] == "x62df" and m["seeds"]["rail_a_lost"] == 3 and m["dt_s"] == 1e-3
+    assert m["engine_hash"] == es.load_engine("x62df").digest()
+
+
+def test_open_results_rejects_an_incomplete_directory(tmp_path):
+    (tmp_path / "timeseries").mkdir()
+    with pytest.raises(FileNotFoundError, match="no manifest.json"):
+        es.open_results(tmp_path)
+
+
+def test_events_name_faults_commands_and_timing(fused):
+    ev = fused.events()
+    c = ev[ev.scenario == "ccm2"]
+    on = c[(c.code == "CCMDropout")]
+    assert list(zip(on.t_s, on.state)) == [(1.0, "on"), (2.0, "off")]
+    assert (c.source == "rcs").sum() == 1

@@ -200,7 +200,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
         w.check(batch.names, float(batch.duration_s.max()))
     controller = controller or ReferenceECS(spec, params, ecs_period_s)
     n_real = len(batch.names)
-    b = -(-n_real // len(devs)) * len(devs)
+    # at least two scenarios per device: XLA compiles a batch of one to scalar code that
+    # rounds differently from the vector code of larger batches; from two up a scenario's
+    # results do not depend on its batch (bit for bit), so a replay alone reproduces it
+    b = max(-(-n_real // len(devs)), 2) * len(devs)
     rec_dt = per_record * n_ecs * dt_s
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))

@@ -128,15 +128,21 @@ def scenarios(x62, params):
 
 
 def test_batch_equals_single_runs_float64(params64, x62):
-    """A batch equals the loop of single runs. Not bit for bit: XLA compiles the batched
-    program's arithmetic differently (1-ulp differences, seen in the sensor scaling first),
-    so the bound is 1e-11 relative to each signal's scale, far below any physical effect.
-    Integer state (steps, revolutions, cycle counts) must match exactly."""
+    """A scenario's results do not depend on the batch it runs in: each scenario of a mixed
+    batch equals its run alone, bit for bit in float64. "Alone" is a batch of two copies:
+    XLA compiles a batch of one (or an unbatched run) to scalar code whose transcendental
+    functions round differently from the vector code (found by comparing batches of 1, 2
+    and 4: only 1 differs), so the driver never runs fewer than two rows per device. The
+    unbatched run agrees within 1e-11 of each signal's scale; integer state exactly."""
     states, inputs, scens = scenarios(x62, params64)
     _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100, scen=plant.stack(scens))
     for i, (s, ip, sc) in enumerate(zip(states, inputs, scens)):
+        _, alone = run(params64, plant.stack([s] * 2), plant.stack([ip] * 2), 2000, every=100,
+                       scen=plant.stack([sc] * 2))
         _, single = run(params64, s, ip, 2000, every=100, scen=sc)
-        for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(single)):
+        for got, two, want in zip(jax.tree.leaves(batch), jax.tree.leaves(alone), jax.tree.leaves(single)):
+            np.testing.assert_array_equal(got[i], two[0])
+            np.testing.assert_array_equal(two[0], two[1])
             if np.issubdtype(want.dtype, np.integer):
                 np.testing.assert_array_equal(got[i], want)
             elif want.size:

@@ -51,16 +51,13 @@ def test_host_mode_equals_fused_mode(fused):
 
 
 def test_mixed_fault_batch_equals_one_by_one(fused):
-    """Each scenario of the mixed batch alone gives the same records (float32 round-off:
-    XLA vectorises a batch of one differently, see the plant's float64 test)."""
+    """Each scenario of the mixed batch run alone gives the same records, bit for bit
+    (the driver runs at least two rows per device, so both are vector code)."""
     full = fused.timeseries()
     for sc in mixed()[:2]:
         alone = es.simulate("x62df", [sc]).timeseries()
         part = full[full.scenario == sc.name].reset_index(drop=True)
-        assert len(alone) == len(part)
-        for col in ("speed_rpm", "rail_p_bar", "fcv_pct_1", "inj_ms_3", "p_cyl_bar_2"):
-            scale = max(float(np.ptp(part[col])), 1.0)
-            assert np.max(np.abs(alone[col].values - part[col].values)) <= 2e-3 * scale, (sc.name, col)
+        pd.testing.assert_frame_equal(alone, part)
 
 
 def test_crank_window_records_every_step(fused, x62):

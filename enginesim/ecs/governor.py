@@ -19,3 +19,9 @@ def governor(integ, speed_rel, setpoint_rel, limit, kp, ki, dt):
 def torque_limit(speed_rel, base=0.45, slope=0.75):
     """Fuel limit rising with speed (an estimate of the usual torque limiter shape)."""
     return jnp.clip(base + slope * speed_rel, 0.0, 1.1)
+
+
+def slowdown_setpoint(setpoint_rpm, request, slowdown_rpm):
+    """The speed setpoint the governor follows: the ordered one, limited to the slowdown
+    speed while a slowdown is requested (the order itself is kept for when it clears)."""
+    return jnp.where(request, jnp.minimum(setpoint_rpm, slowdown_rpm), setpoint_rpm)

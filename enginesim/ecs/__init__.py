@@ -2,7 +2,7 @@
 and the reference ECS, the stand-in for the engine control software under test."""
 from typing import Any, Protocol
 
-from .reference import ReferenceECS
+from .reference import ECSSettings, ReferenceECS
 
 
 class Controller(Protocol):
@@ -15,4 +15,4 @@ class Controller(Protocol):
     def step(self, state, sensors, t_s): ...
 
 
-__all__ = ["Controller", "ReferenceECS"]
+__all__ = ["Controller", "ECSSettings", "ReferenceECS"]

@@ -1,0 +1,283 @@
+"""The reference ECS's alarms, slowdown, start retry, timing maps and diesel/gas transfer:
+the small pieces against hand-computed values, then closed loop on the x62df."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import enginesim as es
+from enginesim import plant
+from enginesim.ecs import ReferenceECS, dualfuel, timing
+from enginesim.ecs.alarms import alarm_names, debounce, latch
+from enginesim.ecs.ccm import ccm_watch, cut_out
+from enginesim.ecs.governor import slowdown_setpoint
+from enginesim.ecs.sensing import pick, redundancy_alarms
+from enginesim.ecs.sequence import (AIR, FIRING, MODE_NAMES, RUNNING, START_WAIT, STOPPED, UNKNOWN,
+                                    Sequence, StartLimits, advance_sequence, retrying)
+
+F = jnp.float32
+
+
+# ------------------------------------------------------------------ small pieces
+
+def test_disagreement_alarm_needs_the_debounce_and_clears_at_once():
+    idx = jnp.asarray([0, 1])
+    valid = jnp.ones(2)
+    timer, seen = F(0.0), []
+    for spread in [3.0] * 5 + [1.0] + [3.0] * 3:          # tol 2, delay 0.04 s at 0.01 s periods
+        dis, lost, timer = redundancy_alarms(valid, idx, F(spread), 2.0, timer, 0.01, 0.04)
+        seen.append(bool(dis))
+        assert not lost
+    assert seen == [False, False, False, True, True, False, False, False, False]
+
+
+def test_sensor_loss_alarm_and_the_healthy_sensor_is_used():
+    values, idx = jnp.asarray([80.0, 0.0]), jnp.asarray([0, 1])
+    valid = jnp.asarray([1.0, 0.0])
+    v, ok, spread = pick(values, valid, idx)
+    dis, lost, _ = redundancy_alarms(valid, idx, spread, 2.0, F(0.0), 0.01, 0.0)
+    assert float(v) == 80.0 and bool(ok) and float(spread) == 0.0
+    assert bool(lost) and not bool(dis)
+
+
+def test_debounce_and_latch():
+    t, on = debounce(F(0.49), True, 0.01, 0.5)
+    assert bool(on) and float(t) == pytest.approx(0.5)
+    t, on = debounce(t, False, 0.01, 0.5)
+    assert not bool(on) and float(t) == 0.0
+    assert bool(latch(False, True, False)) and bool(latch(True, False, False)) and not bool(latch(True, True, True))
+
+
+def test_slowdown_limits_the_setpoint_only_while_requested():
+    assert float(slowdown_setpoint(F(90.0), True, F(63.0))) == 63.0
+    assert float(slowdown_setpoint(F(50.0), True, F(63.0))) == 50.0      # a lower order stands
+    assert float(slowdown_setpoint(F(90.0), False, F(63.0))) == 90.0
+
+
+def test_ccm_loss_after_the_detection_delay_cuts_out_its_cylinders():
+    alive = jnp.asarray([True, False, True])
+    dead = jnp.zeros(3)
+    for _ in range(4):
+        dead, lost = ccm_watch(dead, alive, 0.1, 0.5)
+        assert not bool(lost.any())
+    dead, lost = ccm_watch(dead, alive, 0.1, 0.5)
+    assert lost.tolist() == [False, True, False]
+    assert cut_out(lost, jnp.asarray([0, 1, 1, 2])).tolist() == [False, True, True, False]
+    dead, lost = ccm_watch(dead, jnp.ones(3, bool), 0.1, 0.5)          # back: at once
+    assert not bool(lost.any()) and float(dead.sum()) == 0.0
+
+
+LIM = StartLimits(firing_rpm=F(10.0), air_cut_rpm=F(20.0), min_inject_bar=F(300.0), air_limit_s=F(1.0),
+                  fire_limit_s=F(2.0), retry_wait_s=F(0.5), max_attempts=jnp.asarray(3, jnp.int32))
+
+
+def run_sequence(q, steps, start_req=True, stop=False, speed=0.0, rail=500.0):
+    out = []
+    for _ in range(steps):
+        q = advance_sequence(q, LIM, start_req, stop, F(speed), F(rail), False, False, 0.1)
+        out.append(int(q.mode))
+    return q, out
+
+
+def test_start_retry_state_machine_gives_up_after_three_attempts():
+    q = Sequence(mode=jnp.asarray(UNKNOWN, jnp.int32), t_mode=F(0.0), attempts=jnp.asarray(0, jnp.int32),
+                 armed=jnp.asarray(True), failed=jnp.asarray(False))
+    # standstill, air never brings it to firing speed: 1 s on air, 0.5 s wait, three times
+    q, modes = run_sequence(q, 50)
+    attempt = [AIR] * 10 + [START_WAIT] * 5
+    assert modes[:45] == attempt * 3 and modes[45:] == [STOPPED] * 5
+    assert int(q.attempts) == 3 and bool(q.failed) and not bool(q.armed)
+    assert bool(retrying(Sequence(START_WAIT, F(0.0), jnp.asarray(1), True, False)))
+    # the order still standing does not start it again; withdrawn and given again does
+    q, modes = run_sequence(q, 3)
+    assert modes == [STOPPED] * 3 and bool(q.failed)
+    q, _ = run_sequence(q, 1, start_req=False)
+    assert bool(q.armed)
+    q, modes = run_sequence(q, 1)
+    assert modes == [AIR] and int(q.attempts) == 1 and not bool(q.failed) and not bool(retrying(q))
+
+
+def test_start_fails_when_fuel_does_not_bring_it_to_the_air_cut_speed():
+    q = Sequence(mode=jnp.asarray(STOPPED, jnp.int32), t_mode=F(0.0), attempts=jnp.asarray(0, jnp.int32),
+                 armed=jnp.asarray(True), failed=jnp.asarray(False))
+    q, modes = run_sequence(q, 23, speed=15.0)          # above firing, below air cut
+    assert modes[:20] == [FIRING] * 20 and modes[20:] == [START_WAIT] * 3   # air and fuel in one period
+    assert int(q.attempts) == 1 and bool(retrying(q))
+    q, modes = run_sequence(q, 4, speed=25.0)           # the retry makes it
+    assert modes[-1] == RUNNING and int(q.attempts) == 2 and not bool(retrying(q))
+    q, modes = run_sequence(q, 1, speed=25.0, stop=True)
+    assert modes == [STOPPED]
+
+
+def test_gas_share_ramp_trip_and_split():
+    share = F(0.0)
+    share = dualfuel.transfer(share, True, False, False, 0.1, 0.5)            # not ready: waits
+    assert float(share) == 0.0
+    for _ in range(10):
+        share = dualfuel.transfer(share, True, True, False, 0.1, 0.5)        # 10 s transfer
+    assert float(share) == pytest.approx(0.5)
+    assert float(dualfuel.transfer(share, True, False, False, 0.1, 0.5)) == pytest.approx(0.55)   # begun: goes on
+    assert float(dualfuel.transfer(share, False, True, False, 0.1, 0.5)) == pytest.approx(0.45)   # back to diesel
+    assert float(dualfuel.transfer(share, True, True, True, 0.1, 0.5)) == 0.0                      # trip: at once
+    main, pilot, gas = dualfuel.fuel_split(F(0.05), F(0.5), F(0.001))
+    assert (float(main), float(pilot), float(gas)) == pytest.approx((0.0245, 0.001, 0.0245))
+    assert dualfuel.fuel_split(F(0.05), F(0.0), F(0.001)) == pytest.approx((0.05, 0.0, 0.0))
+    assert bool(dualfuel.gas_fault(F(0.2), F(8.9), True, 9.0, True))
+    assert not bool(dualfuel.gas_fault(F(0.0), F(8.9), True, 9.0, True))     # nothing admitted yet
+    assert bool(dualfuel.gas_fault(F(0.2), F(10.0), True, 9.0, False))       # no pilot
+    assert dualfuel.gas_wanted(True, False, True, F(0.1), 0.15) == (True, False)
+    assert [int(dualfuel.fuel_mode(F(s), w)) for s, w in [(0, False), (0.3, True), (1, True), (0.3, False)]] == \
+        [dualfuel.DIESEL, dualfuel.TO_GAS, dualfuel.GAS, dualfuel.TO_DIESEL]
+
+
+def test_gas_valve_window_from_the_nominal_calibration():
+    # the file's 18 deg carries the rated energy at 10 bar and rated speed
+    w = lambda gas, p, n: float(dualfuel.gav_window_deg(F(gas), 0.065, 18.0, 10.0, F(p), F(n), 40.0))
+    assert w(0.065, 10.0, 1.0) == pytest.approx(18.0)
+    assert w(0.0325, 10.0, 1.0) == pytest.approx(9.0)
+    assert w(0.065, 10.0, 0.5) == pytest.approx(9.0)        # half the speed: same time in half the angle
+    assert w(0.065, 5.0, 1.0) == pytest.approx(36.0)
+    assert w(0.2, 10.0, 1.0) == 40.0
+
+
+def test_timing_maps():
+    soi = lambda x: float(timing.soi_shift_deg(F(x)))
+    assert soi(0.0) == 0.0 and soi(1.0) == 0.0 and soi(0.5) == pytest.approx(-1.5) and soi(0.375) == pytest.approx(-1.25)
+    evo, evc = timing.exhaust_shift_deg(F(0.0))
+    assert (float(evo), float(evc)) == (3.0, -6.0)
+    assert [float(v) for v in timing.exhaust_shift_deg(F(1.0))] == [0.0, 0.0]
+
+
+def test_alarm_and_mode_names_and_status_shapes(x62, x92):
+    names = alarm_names(x62)
+    assert len(set(names)) == len(names)
+    assert {"ccm_1_lost", "ccm_6_lost", "cylinder_6_cut_out", "gas_trip", "slowdown", "start_failed",
+            "rail_control_takeover", "speed_pickup_disagree", "rail_sensor_lost"} <= set(names)
+    assert "gas_trip" not in alarm_names(x92) and "ccm_12_lost" in alarm_names(x92)
+    ecs = ReferenceECS(x62, plant.make_params(x62))
+    assert ecs.alarm_names == names and ecs.mode_names == MODE_NAMES and ecs.mode_names[START_WAIT] == "start_wait"
+    st = ecs.status(ecs.init(x62, 3))
+    assert st["mode"].shape == (3,) and st["mode"].dtype == jnp.int32
+    assert st["alarms"].shape == (3, len(names)) and st["alarms"].dtype == jnp.bool_
+    assert st["fuel_mode"].shape == (3,) and st["gas_share"].shape == (3,)
+    assert ReferenceECS(x62, plant.make_params(x62), transfer_s=10.0) != ecs     # settings are in the key
+
+
+# ------------------------------------------------------------------ closed loop, x62df
+
+T_GAS, T_TRIP, T_CCM, T_OFF = 1.0, 22.0, 3.0, 20.0
+
+
+@pytest.fixture(scope="module")
+def loop(x62):
+    params = plant.make_params(x62, dt_s=1e-3, dtype="float32")
+    # shorter than the defaults so the horizon stays short: 10 s transfer, 4 s on air
+    ctrl = ReferenceECS(x62, params, 0.01, transfer_s=10.0, air_limit_s=4.0, retry_wait_s=2.0)
+    warm = lambda rpm: dict(initial=es.Initial(speed_rpm=rpm), commands=[es.Command(t_s=0.0, speed_setpoint_rpm=rpm)])
+    gas = [es.Command(t_s=0.0, speed_setpoint_rpm=80.0), es.Command(t_s=T_GAS, fuel_mode="gas")]
+    sc = [
+        es.Scenario(name="gas", duration_s=30.0, initial=es.Initial(speed_rpm=80.0), commands=gas),
+        es.Scenario(name="trip", duration_s=30.0, initial=es.Initial(speed_rpm=80.0),
+                    commands=gas + [es.Command(t_s=25.0, fuel_mode="diesel"), es.Command(t_s=26.0, fuel_mode="gas")],
+                    faults=[es.faults.GasSupplyTrip(t_on_s=T_TRIP, t_off_s=24.0)]),
+        es.Scenario(name="ccm1", duration_s=30.0, faults=[es.faults.CCMDropout(ccm=1, t_on_s=T_CCM, t_off_s=T_OFF)],
+                    **warm(90.0)),
+        es.Scenario(name="startfail", duration_s=30.0, initial=es.Initial(crank_deg=212.0),
+                    commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0),
+                              es.Command(t_s=21.0, start=False), es.Command(t_s=22.0, start=True)],
+                    faults=[es.faults.PumpFailure(pump=1, t_on_s=0.0), es.faults.PumpFailure(pump=2, t_on_s=0.0)]),
+        es.Scenario(name="sensors", duration_s=30.0, **warm(60.0),
+                    faults=[es.faults.SensorFault(sensor="speed_b", mode="offset", t_on_s=2.0, t_off_s=6.0, value=5.0),
+                            es.faults.SensorFault(sensor="rail_p_a", mode="loss", t_on_s=4.0, t_off_s=8.0)]),
+    ]
+    # one device: sharded over two CPU devices the plant's gas admission goes wrong (a
+    # driver/XLA issue outside the ECS); the diesel scenarios do not mind
+    res = es.simulate(x62, sc, controller=ctrl, devices=1)
+    return res.timeseries(), res.events()
+
+
+def scenario(loop, name):
+    ts, ev = loop
+    return ts[ts.scenario == name].reset_index(drop=True), ev[(ev.scenario == name) & (ev.source == "ecs")]
+
+
+def alarm_times(ev, code, state="on"):
+    return ev[(ev.code == code) & (ev.state == state)].t_s.tolist()
+
+
+def rev_mean(g, rpm):
+    k = int(round(60.0 / rpm / 0.01))
+    return np.convolve(g.speed_rpm.values, np.ones(k) / k, mode="valid"), g.t_s.values[k - 1:]
+
+
+def test_transfer_to_gas_ramps_over_the_transfer_time_and_holds_the_speed(loop):
+    g, _ = scenario(loop, "gas")
+    t, share, mode = g.t_s.values, g.gas_share.values, g.fuel_mode.values
+    begin = t[np.argmax(share > 0)]
+    full = t[np.argmax(mode == dualfuel.GAS)]
+    # the GVU pressurises at 1 bar/s to 0.5 bar below its 10 bar setpoint, then the ramp runs
+    assert 7.5 < begin - T_GAS < 9.5
+    assert full - begin == pytest.approx(10.0, abs=0.1)
+    assert np.all(mode[(t > T_GAS + 0.05) & (t < full - 0.01)] == dualfuel.TO_GAS)
+    after = t > full
+    assert share[after].min() > 0.98                       # all but the pilot's ~1.5 %
+    assert np.all(g.inj_ms_1.values[after] == 0.0)         # main injection off
+    avg, ta = rev_mean(g, 80.0)
+    assert np.all(np.abs(avg[ta > 2.0] - 80.0) < 1.5)      # settled warm start, then through the transfer
+
+
+def test_gas_trip_returns_to_diesel_within_one_period(loop):
+    g, ev = scenario(loop, "trip")
+    t, share = g.t_s.values, g.gas_share.values
+    on = alarm_times(ev, "gas_trip")
+    assert len(on) == 1 and T_TRIP < on[0] < T_TRIP + 0.4   # the supply vents 5 bar/s, trips 1 bar down
+    k = int(np.argmin(np.abs(t - on[0])))
+    assert share[k - 1] > 0.9 and share[k] == 0.0          # one 10 ms record = one ECS period
+    assert g.fuel_mode.values[k] == dualfuel.DIESEL and g.inj_ms_1.values[k] > 5.0
+    # the speed dip is bounded and the engine keeps running on diesel
+    late = (t > T_TRIP) & (t < 25.0)
+    assert g.speed_rpm.values[late].min() > 77.0           # measured: 79.0 (the trapped gas still burns)
+    avg, ta = rev_mean(g, 80.0)
+    assert np.all(np.abs(avg[ta > T_TRIP] - 80.0) < 1.5)
+    assert np.all(share[late & (t > on[0])] == 0.0)       # no gas while the trip stands
+    assert np.all(g.ecs_mode.values[t > T_TRIP] == RUNNING)
+    # ordering diesel acknowledges it; gas ordered again pressurises the GVU again
+    assert alarm_times(ev, "gas_trip", "off") == pytest.approx([25.0], abs=0.02)
+    assert np.all(g.fuel_mode.values[t > 26.05] == dualfuel.TO_GAS)
+
+
+def test_ccm_dropout_cuts_out_its_cylinder_and_slows_down(loop):
+    g, ev = scenario(loop, "ccm1")
+    for code in ("ccm_1_lost", "cylinder_1_cut_out", "slowdown"):
+        assert alarm_times(ev, code) == pytest.approx([T_CCM + 0.5], abs=0.02), code
+        assert alarm_times(ev, code, "off") == pytest.approx([T_OFF], abs=0.02), code
+    t = g.t_s.values
+    lost = (t > T_CCM + 0.52) & (t < T_OFF)
+    assert np.all(g.inj_ms_1.values[lost] == 0.0) and g.inj_ms_2.values[lost].mean() > 5.0
+    avg, ta = rev_mean(g, 63.0)
+    slow = 0.65 * 97.0
+    assert np.all(np.abs(avg[(ta > 14.0) & (ta < T_OFF)] - slow) < 1.0)      # at the slowdown speed
+    assert avg[ta < T_CCM].max() > 88.0 and avg[-1] > 86.0                    # before, and after it returns
+
+
+def test_failed_start_retries_then_stays_stopped_until_ordered_again(loop):
+    g, ev = scenario(loop, "startfail")
+    modes = ev[ev.code == "mode"]
+    # 4 s on air, 2 s wait, three attempts, then stopped; the order withdrawn at 21 s and given at 22 s
+    assert modes.detail.tolist()[:8] == ["starting_air", "start_wait"] * 3 + ["stopped", "starting_air"]
+    assert modes.t_s.tolist()[:8] == pytest.approx([0.01, 4.01, 6.01, 10.01, 12.01, 16.01, 18.01, 22.0], abs=0.015)
+    assert alarm_times(ev, "start_retry")[0] == pytest.approx(4.01, abs=0.015)
+    assert alarm_times(ev, "start_failed") == pytest.approx([18.01], abs=0.015)
+    assert alarm_times(ev, "start_failed", "off") == pytest.approx([22.0], abs=0.015)
+    assert g.inj_ms_1.max() == 0.0                           # never fuel without rail pressure
+    assert g.speed_rpm.max() > 10.0                          # the air did turn it
+
+
+def test_sensor_disagreement_and_loss_alarms(loop):
+    g, ev = scenario(loop, "sensors")
+    assert alarm_times(ev, "speed_pickup_disagree") == pytest.approx([2.5], abs=0.02)   # 0.5 s debounce
+    assert alarm_times(ev, "speed_pickup_disagree", "off") == pytest.approx([6.0], abs=0.02)
+    assert alarm_times(ev, "rail_sensor_lost") == pytest.approx([4.0], abs=0.02)
+    assert alarm_times(ev, "rail_sensor_lost", "off") == pytest.approx([8.0], abs=0.02)
+    assert not alarm_times(ev, "rail_sensor_disagree") and not alarm_times(ev, "speed_pickup_lost")
+    avg, _ = rev_mean(g, 60.0)
+    assert np.all(np.abs(avg - 60.0) < 3.5)                  # the mean of the pickups is 2.5 rpm off

@@ -195,8 +195,13 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slot
                                 f"{n_slots} fault slots / {n_commands} command rows")
     scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots)
                         for s, x in zip(scenarios, slots)])
-    state = plant.stack([plant.init_state(params, crank_deg=s.initial.crank_deg, speed_rpm=s.initial.speed_rpm)
-                         for s in scenarios])
+    # one initial state per distinct initial condition (building one is ~100 eager ops)
+    initial = {}
+    for s in scenarios:
+        key = (s.initial.crank_deg, s.initial.speed_rpm)
+        if key not in initial:
+            initial[key] = plant.init_state(params, crank_deg=key[0], speed_rpm=key[1])
+    state = plant.stack([initial[s.initial.crank_deg, s.initial.speed_rpm] for s in scenarios])
     b, c = len(scenarios), spec.n_cyl
     t = np.full((b, n_commands), np.inf)
     values = {k: np.full((b, n_commands), np.nan) for k in COMMAND_FIELDS}

@@ -189,11 +189,7 @@ def loop(x62):
                     faults=[es.faults.SensorFault(sensor="speed_b", mode="offset", t_on_s=2.0, t_off_s=6.0, value=5.0),
                             es.faults.SensorFault(sensor="rail_p_a", mode="loss", t_on_s=4.0, t_off_s=8.0)]),
     ]
-    # one device: in the program sharded over two CPU devices, idle injectors deliver
-    # rounding noise (injected_volume(d) - injected_volume(d) != 0), and the plant's
-    # ignition test (pilot or main fuel > 0, plant/step.py) then lights the trapped gas
-    # during compression; a plant issue outside the ECS that only gas runs show
-    res = es.simulate(x62, sc, controller=ctrl, devices=1)
+    res = es.simulate(x62, sc, controller=ctrl)       # all devices (sharded), as by default
     return res.timeseries(), res.events()
 
 

@@ -77,8 +77,10 @@ def injector_step(ip: InjectorParams, p_rail, elapsed, soi, dur, local0, dphi, d
     e0 = jnp.where(start, -ahead / jnp.where(dphi > 0.0, dphi, 1.0) * dt, elapsed)
     e1 = e0 + dt
     d = jnp.maximum(dur, 0.0)
-    vol = injected_volume(t, v, jnp.clip(e1, 0.0, d)) - injected_volume(t, v, jnp.clip(e0, 0.0, d))
-    vol = jnp.where(alive, vol, 0.0)
+    a, b = jnp.clip(e1, 0.0, d), jnp.clip(e0, 0.0, d)
+    # exactly zero outside a pulse: XLA may contract the two curve evaluations differently
+    # (FMA), and a -1e-20 m3 "injection" would count as ignition for the trapped gas
+    vol = jnp.where(alive & (a > b), jnp.maximum(injected_volume(t, v, a) - injected_volume(t, v, b), 0.0), 0.0)
     open_flow = (v[2] - v[1]) / (t[2] - t[1])
     vol = jnp.where(stuck, jnp.where(stuck_value > 0.5, open_flow * dt, 0.0), vol)
     elapsed1 = jnp.where(alive, jnp.minimum(e1, IDLE), IDLE)

@@ -38,6 +38,11 @@ def batch_sharding(devices: list) -> NamedSharding:
     return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
 
 
+def replicated(devices: list) -> NamedSharding:
+    """A full copy on every device (engine parameters)."""
+    return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec())
+
+
 def shard(tree, sharding: NamedSharding):
     """Place every leaf with a leading batch axis on the devices, split along it."""
     return jax.tree.map(lambda x: jax.device_put(x, sharding), tree)

@@ -23,7 +23,7 @@ from jax import lax
 
 from . import plant
 from .catalog import load_engine
-from .devices import batch_sharding, pick_devices, shard
+from .devices import batch_sharding, pick_devices, replicated, shard
 from .ecs import ReferenceECS
 from .packing import Packer
 from .plant.health import diagnose, healthy
@@ -229,6 +229,8 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     sharding = batch_sharding(devs)
     scen, table, template_b, load, win_start, state0, hl, bufs = shard(
         (scen, table, template_b, load, win_start, state0, hl, bufs), sharding)
+    # the engine's parameters committed to every device once, not copied there per call
+    params = shard(params, replicated(devs))
     plant_carry = (state0, hl, bufs)
     ctrl = controller.init(spec, b)
     if mode == "fused":

@@ -1,0 +1,129 @@
+"""Throughput of `es.simulate` with the full plant and the reference ECS, in the style of
+the brax / MJX speed tests: one JSON line per configuration.
+
+    python benchmarks/throughput.py [--quick] [--out FILE] [--seconds S]
+
+Per configuration: engine, batch, dt, mode (fused/host), devices (count and kind), dtype,
+steps, compile seconds (first call minus a repeat call of the same shape), run seconds,
+scenario-steps/s, aggregate real-time factor (simulated s x scenarios / wall s), us per
+step, peak RSS, XLA's flop count per scenario-step (compiled cost analysis of the batched
+plant step plus the controller's share per step) and the achieved GFLOP/s beside a
+roofline probe (a large fused elementwise kernel on the same devices) measured in the
+same run. Warm engines under governor control on the propeller curve, one seed each.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import platform
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import enginesim as es
+from enginesim import plant
+from enginesim.devices import batch_sharding, pick_devices, shard
+from enginesim.ecs import ReferenceECS
+from enginesim.records import controller_inputs
+
+FULL = dict(engine=("x62df", "x92"), batch=(1, 16, 256, 1024), mode=("fused", "host"), devices=("one", "all"),
+            dtype=("float32", "float64"))
+QUICK = dict(engine=("x62df",), batch=(16, 256), mode=("fused", "host"), devices=("one", "all"),
+             dtype=("float32",))
+
+
+def scenarios(spec, batch, seconds):
+    rpm = 0.8 * spec.engine.rated_speed_rpm
+    return [es.Scenario(name=f"s{i}", duration_s=seconds, initial=es.Initial(speed_rpm=rpm), seed=i,
+                        commands=[es.Command(t_s=0.0, speed_setpoint_rpm=rpm)]) for i in range(batch)]
+
+
+def flops_per_step(spec, batch, dtype, ecs_period_s):
+    """XLA's flop count of one batched plant step, plus the controller's per period / steps
+    per period, per scenario (from the compiled cost analysis)."""
+    params = plant.make_params(spec, dtype=dtype)
+    b = es.make_batch(spec, params, scenarios(spec, max(batch, 2), 1.0))
+    inputs = plant.stack([plant.nominal_inputs(spec, dtype=dtype)] * max(batch, 2))
+    step_b = jax.jit(jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i)))
+    cost = lambda c: (c.cost_analysis()[0] if isinstance(c.cost_analysis(), list) else c.cost_analysis())["flops"]
+    plant_f = cost(step_b.lower(b.scen, b.state, inputs).compile())
+    ecs = ReferenceECS(spec, params, ecs_period_s)
+    table = {"t_s": b.commands.t_s, **b.commands.values, "soi_offsets_deg": b.commands.soi_offsets_deg,
+             "bus_loss": b.bus_loss}
+    table = jax.tree.map(lambda a: jnp.asarray(a, params.dt_s.dtype), table)
+    x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, 0.0))(b.state, b.scen, table)
+    ctrl = ecs.init(spec, max(batch, 2))
+    ecs_f = cost(jax.jit(lambda c, xx: ecs.step(c, xx, 0.0)).lower(ctrl, x).compile())
+    n_ecs = round(ecs_period_s / float(params.dt_s))
+    return (plant_f + ecs_f / n_ecs) / max(batch, 2)
+
+
+def roofline_gflops(devices, dtype, n=1 << 24, depth=32):
+    """A large elementwise kernel (depth fused multiply-adds per element) over the devices."""
+    x = shard(np.linspace(0.0, 1.0, n, dtype=dtype).reshape(len(devices), -1), batch_sharding(devices))
+
+    @jax.jit
+    def probe(v):
+        for _ in range(depth):
+            v = v * 0.999 + 0.001
+        return v
+    jax.block_until_ready(probe(x))
+    t = time.perf_counter()
+    for _ in range(5):
+        x = probe(x)
+    jax.block_until_ready(x)
+    return 2.0 * depth * n * 5 / (time.perf_counter() - t) / 1e9
+
+
+def measure(engine, batch, mode, devices, dtype, seconds, dt_s, ecs_period_s, roof):
+    spec = es.load_engine(engine)
+    devs = pick_devices(None if devices == "all" else 1)
+    sc = scenarios(spec, batch, seconds)
+    kw = dict(dt_s=dt_s, ecs_period_s=ecs_period_s, mode=mode, devices=len(devs), dtype=dtype,
+              chunk_s=seconds / 2, record_hz=10.0)
+    t = time.perf_counter()
+    es.simulate(spec, sc, **kw)
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    res = es.simulate(spec, sc, **kw)
+    run_s = time.perf_counter() - t
+    steps = round(seconds / dt_s)
+    flops = flops_per_step(spec, batch, dtype, ecs_period_s)
+    sps = steps * batch / run_s
+    failed = int((res.scenarios().status == "failed").sum())
+    return dict(engine=engine, batch=batch, dt_s=dt_s, mode=mode, devices=len(devs), device_kind=devs[0].device_kind,
+                dtype=dtype, steps=steps, compile_s=round(max(first - run_s, 0.0), 2), run_s=round(run_s, 3),
+                scenario_steps_per_s=round(sps), realtime_factor=round(sps * dt_s, 1),
+                us_per_step=round(run_s / steps * 1e6, 1),
+                peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+                flops_per_scenario_step=round(flops), gflops=round(flops * sps / 1e9, 2),
+                roofline_gflops=round(roof, 1), failed=failed, machine=platform.machine(), jax=jax.__version__)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="x62df, batch 16 and 256, float32 only")
+    ap.add_argument("--seconds", type=float, default=None, help="simulated seconds (default 4, quick 2)")
+    ap.add_argument("--out", help="also write the lines to this JSON file (a list)")
+    a = ap.parse_args()
+    grid = QUICK if a.quick else FULL
+    seconds = a.seconds or (2.0 if a.quick else 4.0)
+    lines, roofs = [], {}
+    for engine, batch, mode, devices, dtype in itertools.product(*grid.values()):
+        key = (devices, dtype)
+        if key not in roofs:
+            roofs[key] = roofline_gflops(pick_devices(None if devices == "all" else 1), dtype)
+        row = measure(engine, batch, mode, devices, dtype, seconds, 1e-3, 0.01, roofs[key])
+        print(json.dumps(row), flush=True)
+        lines.append(row)
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(lines, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from functools import partial
 
 import jax
@@ -28,6 +29,7 @@ from .ecs import ReferenceECS
 from .packing import Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
+from .plant.params import BAR
 from .records import Window, command_frame, controller_inputs, plant_frame, resolved_frame
 from .results import Failure, Results
 from .scenario import ScenarioError, make_batch
@@ -68,7 +70,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     """One ECS period of plant steps with held commands, for the batch. Returns the new
     plant carry (state, health, window buffers), the controller inputs at its end and the
     per-scenario relief-valve flags (B, 2) of the period."""
-    state0, hl, bufs = plant_carry
+    state0, hl, bufs, cyc = plant_carry
     step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i))
 
     def one(s, _):
@@ -90,9 +92,25 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
         rows = jnp.broadcast_to(jnp.arange(buf.shape[0])[:, None], idx.shape)
         new_bufs.append(buf.at[rows, idx].set(jnp.swapaxes(y, 0, 1), mode="drop"))
     t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
+    cyc = _record_cycles(cyc, state0.cycle, state.cycle, ok, t)
     x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
     # relief flags per step (n_ecs, B, 2) -> (B, 2)
-    return (state, hl, tuple(new_bufs)), x, jnp.any(relief, axis=0), t
+    return (state, hl, tuple(new_bufs), cyc), x, jnp.any(relief, axis=0), t
+
+
+def _record_cycles(cyc, before, after, ok, t):
+    """Per-cylinder cycle results into a ring (B, K, C, 4) at slot (cycle number mod K):
+    pmax bar, its angle deg, IMEP bar and the completion time. A cylinder completes at
+    most one cycle per ECS period, so checking once a period catches every cycle,
+    whatever the record rate."""
+    done = (after.cycles > before.cycles) & (after.cycles >= 1) & ok[:, None]
+    k = cyc.shape[1]
+    slot = jnp.where(done, jnp.mod(after.cycles, k), k)
+    vals = jnp.stack([after.last_pmax / BAR, jnp.degrees(after.last_pmax_angle), after.last_imep / BAR,
+                      jnp.broadcast_to(t, after.last_pmax.shape).astype(after.last_pmax.dtype)], axis=-1)
+    rows = jnp.broadcast_to(jnp.arange(cyc.shape[0])[:, None], slot.shape)
+    cols = jnp.broadcast_to(jnp.arange(cyc.shape[2])[None, :], slot.shape)
+    return cyc.at[rows, slot, cols].set(vals, mode="drop")
 
 
 def _merge(template: PlantInputs, cmd, load_scale) -> PlantInputs:
@@ -129,7 +147,7 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
 
     def record(carry, _):
         carry, relief = lax.scan(ecs_period, carry, None, length=per_record)
-        (state, hl, _), ctrl, cmd = carry
+        (state, hl, _, _), ctrl, cmd = carry
         return carry, _record(params, state, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
 
     return lax.scan(record, carry, None, length=n_records)
@@ -143,7 +161,7 @@ def _host_period(params, scen, table, template, load_scale, win_start, plant_car
     cmd_packer, out_packer = packers
     cmd = _merge(template, cmd_packer.unpack(cmd_in, jnp), load_scale)
     plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
-    state, hl, _ = plant_carry
+    state, hl, _, _ = plant_carry
     out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,
            "failed": hl.failed}
     return plant_carry, out_packer.pack(out, jnp, dtype=params.dt_s.dtype)
@@ -225,13 +243,17 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     width = lambda sig: sum(int(np.prod(np.shape(resolved_frame(params, one_state)[k]))) for k in sig)
     bufs = tuple(jnp.full((b, n, width(sig)), jnp.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
     hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs)
+    # cycles a chunk can complete: up to 1.5x rated speed, with margin
+    n_slots = int(math.ceil(n_chunk * rec_dt * 1.5 * spec.engine.rated_speed_rpm / 60.0)) + 4
+    cyc = jnp.full((b, n_slots, spec.n_cyl, 4), jnp.nan, fdt)
+    cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles))
 
     sharding = batch_sharding(devs)
-    scen, table, template_b, load, win_start, state0, hl, bufs = shard(
-        (scen, table, template_b, load, win_start, state0, hl, bufs), sharding)
+    scen, table, template_b, load, win_start, state0, hl, bufs, cyc = shard(
+        (scen, table, template_b, load, win_start, state0, hl, bufs, cyc), sharding)
     # the engine's parameters committed to every device once, not copied there per call
     params = shard(params, replicated(devs))
-    plant_carry = (state0, hl, bufs)
+    plant_carry = (state0, hl, bufs, cyc)
     ctrl = controller.init(spec, b)
     if mode == "fused":
         ctrl, inputs = shard((ctrl, inputs), sharding)
@@ -246,6 +268,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
                                       controller=controller, n_records=n_chunk, per_record=per_record,
                                       n_ecs=n_ecs, layout=layout)
             pieces.append(jax.tree.map(lambda a: np.asarray(a), rec))
+            cycles.take(carry[0][3], carry[0][0].cycle.cycles)
             done += n_chunk
             bar(min(done, n_total))
         plant_carry = carry[0]
@@ -253,14 +276,14 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
                    for k in pieces[0]}
     else:
         plant_carry, records = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
-                                          plant_carry, n_total, per_record, n_ecs, layout, bar)
+                                          plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles)
     wall_s = time.perf_counter() - t_start
-    state, hl, bufs = plant_carry
+    state, hl, bufs, _ = plant_carry
     records = {k: v[:n_real] for k, v in records.items()}
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
     t_s = (np.arange(n_total) + 1) * rec_dt
     crank = [(w, np.asarray(buf)[:n_real]) for w, buf in zip(windows, bufs)]
-    return Results(spec, batch, t_s, records, dt_s=dt_s, failures=failures, windows=crank,
+    return Results(spec, batch, t_s, records, dt_s=dt_s, failures=failures, windows=crank, cycles=cycles.rows(),
                    alarm_names=tuple(getattr(controller, "alarm_names", ())),
                    mode_names=dict(getattr(controller, "mode_names", {})),
                    run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz, "dtype": str(fdt),
@@ -269,7 +292,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
 
 
 def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
-               per_record, n_ecs, layout, bar):
+               per_record, n_ecs, layout, bar, n_chunk, cycles):
     """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
@@ -302,8 +325,39 @@ def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, wi
                             "relief_open": relief_acc, "failed": out["failed"]})
             relief_acc = np.zeros((b, 2), bool)
             bar(len(samples))
+            if len(samples) % n_chunk == 0 or len(samples) == n_total:
+                cycles.take(plant_carry[3], plant_carry[0].cycle.cycles)
     records = {key: np.stack([s[key] for s in samples], axis=1) for key in samples[0]}
     return plant_carry, records
+
+
+class CycleCollector:
+    """Host side of the cycle ring: after each chunk, the cycles each cylinder completed
+    in it are read from their slots; a cycle's row is complete once every cylinder has it."""
+
+    def __init__(self, n_real, n_cyl, n_slots, counts):
+        self.n_real, self.n_cyl, self.n_slots = n_real, n_cyl, n_slots
+        self.counts = np.asarray(counts)[:n_real].copy()
+        self.found = [dict() for _ in range(n_real)]     # cycle number -> (C, 4)
+
+    def take(self, ring, counts):
+        ring, counts = np.asarray(ring)[:self.n_real], np.asarray(counts)[:self.n_real]
+        if np.any(counts - self.counts > self.n_slots):
+            warnings.warn("more cycles in a chunk than the ring holds (speed above 1.5x rated); "
+                          "the oldest are missing from cycles()", RuntimeWarning, stacklevel=3)
+        for b, j in zip(*np.nonzero(counts > self.counts)):
+            for n in range(max(self.counts[b, j] + 1, counts[b, j] - self.n_slots + 1, 1), counts[b, j] + 1):
+                row = self.found[b].setdefault(int(n), np.full((self.n_cyl, 4), np.nan))
+                row[j] = ring[b, n % self.n_slots, j]
+        self.counts = counts.copy()
+
+    def rows(self):
+        """Per scenario: (cycle numbers (N,), values (N, C, 4)) of the complete cycles."""
+        out = []
+        for found in self.found:
+            ns = sorted(n for n, v in found.items() if np.all(np.isfinite(v[:, 3])))
+            out.append((np.asarray(ns, int), np.asarray([found[n] for n in ns]).reshape(len(ns), self.n_cyl, 4)))
+        return out
 
 
 def _failures(params, batch, state, hl, n_real, n_ecs) -> dict:

@@ -15,9 +15,6 @@ from .plant.params import BAR, RPM
 from .plant.receivers import boundary
 from .scenario import COMMAND_FIELDS, ScenarioError
 
-# per-cycle values recorded with the signals, reported by `Results.cycles()`
-CYCLE_KEYS = ("cycle_count", "pmax_bar", "pmax_deg", "imep_bar")
-
 
 def remote_commands(table: dict, t):
     """The remote-control state at time t for one scenario: for each field the latest value
@@ -67,8 +64,6 @@ def plant_frame(params: plant.PlantParams, s: plant.PlantState) -> dict:
         "tc_speed_rpm": fb[sl["tc_speed"]][0], "servo_oil_p_bar": fb[sl["servo_oil"]][0],
         "torque_ind_knm": induced_torque(params, p, p_scav, g) / 1e3,
         "p_cyl_bar": p / BAR, "ev_pos_pct": fb[sl["ev_pos"]],
-        "cycle_count": s.cycle.cycles, "pmax_bar": s.cycle.last_pmax / BAR,
-        "pmax_deg": jnp.degrees(s.cycle.last_pmax_angle), "imep_bar": s.cycle.last_imep / BAR,
     }
 
 

@@ -16,10 +16,10 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .records import CYCLE_KEYS, signal_order
+from .records import signal_order
 
 # records that are not timeseries columns
-_NOT_SIGNALS = set(CYCLE_KEYS) | {"alarms", "relief_open", "failed"}
+_NOT_SIGNALS = {"alarms", "relief_open", "failed"}
 RAILS = ("main", "pilot")
 SCENARIOS_PER_FILE = 64
 
@@ -110,13 +110,15 @@ def _versions() -> dict:
 
 
 class Results(_Tables):
-    """A run's records: (B, T, ...) arrays at the record rate, per-scenario failures,
-    crank-angle window buffers and the controller's alarm and mode names."""
+    """A run's records: (B, T, ...) arrays at the record rate, per scenario its complete
+    cycles (cycle numbers, (N, C, 4) pmax bar, pmax deg, IMEP bar, completion time),
+    failures, crank-angle window buffers and the controller's alarm and mode names."""
 
-    def __init__(self, spec, batch, t_s, records, *, dt_s, failures=None, windows=(), alarm_names=(),
+    def __init__(self, spec, batch, t_s, records, *, dt_s, cycles, failures=None, windows=(), alarm_names=(),
                  mode_names=None, run=None, campaign=None):
         self.spec, self.batch, self.t_s, self.records, self.dt_s = spec, batch, t_s, records, dt_s
         self.failures = failures or {}
+        self.cycle_rows = cycles
         self.windows = list(windows)
         self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
         self.run, self.campaign = dict(run or {}), campaign
@@ -169,21 +171,18 @@ class Results(_Tables):
         return pd.concat(frames, ignore_index=True)
 
     def _build_cycles(self):
-        count = self.records["cycle_count"].min(axis=2)            # completed by every cylinder
-        rows = []
-        for b, name in enumerate(self.names):
-            keep = self._keep(b)
-            for r in np.flatnonzero(np.diff(count[b]) > 0) + 1:
-                if not keep[r] or count[b, r] < 1:
-                    continue
-                row = {"scenario": name, "cycle": int(count[b, r]), "t_s": float(self.t_s[r])}
-                for k in ("pmax_bar", "pmax_deg", "imep_bar"):
-                    for j, v in enumerate(self.records[k][b, r]):
-                        row[f"{k}_{j + 1}"] = float(v)
-                rows.append(row)
         cols = ["scenario", "cycle", "t_s"] + [f"{k}_{j + 1}" for k in ("pmax_bar", "pmax_deg", "imep_bar")
                                                for j in range(self.spec.n_cyl)]
-        return pd.DataFrame(rows, columns=cols)
+        frames = []
+        for b, name in enumerate(self.names):
+            ns, v = self.cycle_rows[b]
+            t = v[:, :, 3].max(axis=1) if len(ns) else np.zeros(0)    # when the last cylinder completed it
+            keep = t <= self._end(b) + 1e-9
+            data = {"scenario": name, "cycle": ns[keep], "t_s": t[keep]}
+            for i, k in enumerate(("pmax_bar", "pmax_deg", "imep_bar")):
+                data.update({f"{k}_{j + 1}": v[keep, j, i] for j in range(self.spec.n_cyl)})
+            frames.append(pd.DataFrame(data, columns=cols))
+        return pd.concat(frames, ignore_index=True)
 
     def _build_events(self):
         rows = []

@@ -46,6 +46,7 @@ def test_host_mode_equals_fused_mode(fused):
         scale = max(float(np.ptp(a[col])), 1.0)
         assert np.max(np.abs(a[col].values - b[col].values)) <= 2e-3 * scale, col
     pd.testing.assert_frame_equal(fused.events(), host.events())
+    pd.testing.assert_frame_equal(fused.cycles(), host.cycles(), rtol=1e-3, atol=0.05)
     ca, cb = fused.crank(), host.crank()
     assert np.allclose(ca.p_cyl_bar_1, cb.p_cyl_bar_1, rtol=1e-3, atol=0.05)
 
@@ -55,7 +56,7 @@ def test_mixed_fault_batch_equals_one_by_one(fused):
     (the driver runs at least two rows per device, so both are vector code)."""
     full = fused.timeseries()
     for sc in mixed()[:2]:
-        alone = es.simulate("x62df", [sc]).timeseries()
+        alone = es.simulate("x62df", [sc], progress=True).timeseries()     # a tqdm bar on stderr
         part = full[full.scenario == sc.name].reset_index(drop=True)
         pd.testing.assert_frame_equal(alone, part)
 
@@ -151,9 +152,11 @@ class PlainGovernor:
 
 def test_plain_python_controller_in_host_mode(x62):
     ctrl = PlainGovernor(x62, 80.0)
+    done = []
     res = es.simulate(x62, [es.Scenario(name="p", duration_s=4.0, initial=es.Initial(speed_rpm=80.0))],
-                      controller=ctrl, mode="host")
+                      controller=ctrl, mode="host", progress=done.append)
     assert set(ctrl.seen) == {np.ndarray} and len(ctrl.seen) == 400
+    assert done[-1] == 1.0 and np.all(np.diff(done) > 0)
     ts = res.timeseries()
     late = ts[ts.t_s > 2.0]
     assert late.speed_rpm.mean() == pytest.approx(80.0, abs=4.0)
@@ -185,3 +188,18 @@ def test_events_name_faults_commands_and_timing(fused):
     on = c[(c.code == "CCMDropout")]
     assert list(zip(on.t_s, on.state)) == [(1.0, "on"), (2.0, "off")]
     assert (c.source == "rcs").sum() == 1
+
+
+def test_cycles_do_not_depend_on_the_record_rate(fused):
+    """Cycles are caught once per ECS period, so a 2 Hz record (longer than a revolution at
+    80 rpm) reports the same cycles, bit for bit, as the 100 Hz one; every cylinder of a
+    complete cycle is there, numbered without gaps, and pmax is in the running range."""
+    slow = es.simulate("x62df", mixed()[:2], record_hz=2.0).cycles()
+    ref = fused.cycles()
+    ref = ref[ref.scenario.isin(["ccm2", "rail_a_lost"])].reset_index(drop=True)
+    pd.testing.assert_frame_equal(slow, ref)
+    for name, g in ref.groupby("scenario"):
+        assert np.all(np.diff(g.cycle) == 1) and g.cycle.iloc[0] == 1, name
+        assert len(g) >= 2 and np.isfinite(g.filter(like="pmax_bar_").values).all(), name
+    warm = ref[ref.scenario == "rail_a_lost"]
+    assert warm.filter(like="pmax_bar_").values.min() > 80.0

@@ -37,7 +37,7 @@ def remote_commands(table: dict, t):
 
 def ccm_alive(params, scen, t):
     """(K,) the control modules the ECS still hears from (it is made of them)."""
-    dead, _ = plant.faults.active(scen.faults, t, plant.faults.CCM_DROPOUT, params.n_ccm)
+    dead, _ = scen.table.active(t, plant.faults.CCM_DROPOUT)
     return ~dead
 
 

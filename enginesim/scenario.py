@@ -193,8 +193,10 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slot
         if len(x) > n_slots or len(s.commands) > n_commands:
             raise ScenarioError(f"scenario {s.name!r}: more faults or commands than the batch's "
                                 f"{n_slots} fault slots / {n_commands} command rows")
-    scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots)
-                        for s, x in zip(scenarios, slots)])
+    # windows per (kind, target): 2, or more where a scenario needs them (a new shape)
+    n_windows = max(2, max(plant.faults.windows_needed(x) for x in slots))
+    scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots,
+                                              n_windows=n_windows) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (building one is ~100 eager ops)
     initial = {}
     for s in scenarios:

@@ -5,6 +5,8 @@ import math
 import jax
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import enginesim as es
 from enginesim import plant
@@ -124,3 +126,51 @@ def test_equal_shape_batches_reuse_one_program_and_faults_act(x62, params32):
     rec = outs[0][1]
     assert np.all(np.asarray(rec.ev_lift)[0, :, 1] == 0.0)
     assert np.any(np.asarray(rec.ev_lift)[1, :, 1] > 0.0)
+
+
+def slot_active(f, t, kind, n):
+    """Reference: match every slot against every target (the step's former method)."""
+    hit = (f.kind == kind)[:, None] & (t >= f.t_on)[:, None] & (t < f.t_off)[:, None] \
+        & (f.target[:, None] == np.arange(n)[None, :])
+    last = np.max(np.where(hit, np.arange(hit.shape[0])[:, None], -1), axis=0)
+    return hit.any(axis=0), np.where(hit.any(axis=0), np.asarray(f.value)[np.clip(last, 0, None)], 0.0)
+
+
+fault_rows = st.lists(st.tuples(st.sampled_from([plant.faults.CCM_DROPOUT, plant.faults.SENSOR_LOSS,
+                                                 plant.faults.SENSOR_OFFSET, plant.faults.ACT_STUCK]),
+                                st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),
+                      max_size=8)
+
+
+@given(rows=fault_rows, t=st.floats(0.0, 11.0))
+def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
+    """The per-kind tables the step reads give the same masks and values as matching
+    every slot against every target (a later slot wins where two overlap)."""
+    faults = [(k, tg, on, on + dur, v) for k, tg, on, dur, v in rows]
+    w = max(2, plant.faults.windows_needed(faults))
+    sc = plant.scenario_params(x62, params32, faults=faults, n_windows=w)
+    counts = plant.faults.target_counts(params32)
+    for kind in (plant.faults.CCM_DROPOUT, plant.faults.SENSOR_LOSS, plant.faults.SENSOR_OFFSET,
+                 plant.faults.ACT_STUCK):
+        mask, value = sc.table.active(np.float32(t), kind)
+        ref_mask, ref_value = slot_active(sc.faults, np.float32(t), kind, counts[kind])
+        np.testing.assert_array_equal(np.asarray(mask), ref_mask)
+        np.testing.assert_array_equal(np.asarray(value), ref_value.astype(np.float32))
+
+
+def test_more_windows_than_the_table_holds_is_an_error(x62, params32):
+    three = [(plant.faults.CCM_DROPOUT, 1, float(a), float(a) + 0.5, 0.0) for a in range(3)]
+    with pytest.raises(ValueError, match="more than 2 faults of one kind on one target"):
+        plant.scenario_params(x62, params32, faults=three)
+    sc = plant.scenario_params(x62, params32, faults=three, n_windows=3)
+    assert [bool(sc.table.active(np.float32(t), plant.faults.CCM_DROPOUT)[0][1]) for t in (0.2, 0.7, 1.2, 2.2)] \
+        == [True, False, True, True]
+
+
+def test_fault_table_a_later_overlapping_window_wins(x62, params32):
+    rows = [(plant.faults.SENSOR_OFFSET, 2, 1.0, 5.0, 3.0), (plant.faults.SENSOR_OFFSET, 2, 2.0, 3.0, -7.0)]
+    sc = plant.scenario_params(x62, params32, faults=rows)
+    got = [float(sc.table.active(np.float32(t), plant.faults.SENSOR_OFFSET)[1][2]) for t in (0.5, 1.5, 2.5, 4.0)]
+    assert got == [0.0, 3.0, -7.0, 3.0]
+    assert [float(slot_active(sc.faults, np.float32(t), plant.faults.SENSOR_OFFSET, 43)[1][2])
+            for t in (0.5, 1.5, 2.5, 4.0)] == got

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from . import faults as flt
-from .faults import FaultSlots, active
+from .faults import FaultTable
 from .inputs import PlantInputs
 from .params import PlantParams
 
@@ -86,16 +86,16 @@ class Actuation:
     load_mult: jnp.ndarray
 
 
-def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultSlots, t, local0, dphi,
+def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, local0, dphi,
             lift0, gav0) -> Actuation:
     """The HIL I/O boundary: commands and faults become actuator states. local0 (C,) local
     crank angle at the start of the step, dphi its advance (rad)."""
     n_act = params.n_act
-    dead_ccm, _ = active(faults, t, flt.CCM_DROPOUT, params.n_ccm)
+    dead_ccm, _ = faults.active(t, flt.CCM_DROPOUT)
     alive_ccm = ~dead_ccm
-    stuck, stuck_v = active(faults, t, flt.ACT_STUCK, n_act)
-    open_c, _ = active(faults, t, flt.ACT_OPEN_CIRCUIT, n_act)
-    short_c, _ = active(faults, t, flt.ACT_SHORT_CIRCUIT, n_act)
+    stuck, stuck_v = faults.active(t, flt.ACT_STUCK)
+    open_c, _ = faults.active(t, flt.ACT_OPEN_CIRCUIT)
+    short_c, _ = faults.active(t, flt.ACT_SHORT_CIRCUIT)
     intact = ~(open_c | short_c)
     diag = jnp.where(open_c, 1.0, jnp.where(short_c, 2.0, 0.0)).astype(stuck_v.dtype)
     cyl_alive = alive_ccm[params.cylinder_ccm]                                  # (C,)
@@ -133,7 +133,7 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultSlots, t, loc
     lube_f = window("lube", inputs.lube_open, inputs.lube_close, inputs.lube_enable)
     # FCV: a dead CCM or a broken wire leaves the valve closed (no delivery); stuck holds it.
     fcv_ok = alive_ccm[params.pump_ccm] & _group(params, "fcv", intact)
-    failed, _ = active(faults, t, flt.PUMP_FAILURE, params.n_pumps)
+    failed, _ = faults.active(t, flt.PUMP_FAILURE)
     fcv = jnp.where(fcv_ok, inputs.fcv_pct, 0.0)
     fcv = jnp.where(_group(params, "fcv", stuck), 100.0 * _group(params, "fcv", stuck_v), fcv)
     fcv = jnp.where(failed, 0.0, fcv)
@@ -143,8 +143,8 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultSlots, t, loc
                          100.0 * _group(params, "pilot_fcv", stuck_v)[0], pfcv)
     else:
         pfcv = inputs.pilot_fcv_pct
-    tripped, _ = active(faults, t, flt.GAS_TRIP, 1)
-    scaled, mult = active(faults, t, flt.LOAD_SCALE, 1)
+    tripped, _ = faults.active(t, flt.GAS_TRIP)
+    scaled, mult = faults.active(t, flt.LOAD_SCALE)
     return Actuation(
         ccm_alive=alive_ccm, inj_ok=inj_ok, inj_stuck=inj_st, inj_stuck_value=inj_sv,
         pil_ok=pil_ok, pil_stuck=pil_st, pil_stuck_value=pil_sv, lift0=lift0, lift1=lift1,

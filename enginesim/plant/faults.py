@@ -47,17 +47,66 @@ def fault_slots(faults=(), n_slots: int = 8, dtype=jnp.float32) -> FaultSlots:
                       value=jnp.asarray(cols[4], dtype))
 
 
-def hits(f: FaultSlots, t, kind: int, n: int):
-    """(F, n) bool: slot k is an active fault of this kind on target j at time t."""
-    on = (f.kind == kind) & (t >= f.t_on) & (t < f.t_off)
-    return on[:, None] & (f.target[:, None] == jnp.arange(n)[None, :])
+# what each kind targets: the size of its target space, from the params
+TARGET_SPACE = {CCM_DROPOUT: "n_ccm", SENSOR_LOSS: "n_sensors", SENSOR_STUCK: "n_sensors",
+                SENSOR_OFFSET: "n_sensors", SENSOR_DRIFT: "n_sensors", SENSOR_NOISE: "n_sensors",
+                ACT_STUCK: "n_act", ACT_OPEN_CIRCUIT: "n_act", ACT_SHORT_CIRCUIT: "n_act",
+                PUMP_FAILURE: "n_pumps", GAS_TRIP: 1, LOAD_SCALE: 1}
 
 
-def active(f: FaultSlots, t, kind: int, n: int):
-    """(mask (n,), value (n,)): which of n targets have an active fault of this kind, and
-    its value (the last slot wins where two overlap)."""
-    hit = hits(f, t, kind, n)
-    mask = jnp.any(hit, axis=0)
-    last = jnp.max(jnp.where(hit, jnp.arange(hit.shape[0])[:, None], -1), axis=0)
-    value = jnp.where(mask, f.value[jnp.clip(last, 0)], 0.0)
-    return mask, value
+@pytree_dataclass
+class FaultTable:
+    """The fault slots spread out per kind and target, built once per scenario, so the step
+    tests windows elementwise instead of matching every slot against every target (which
+    cost a fifth of the step). Per kind: on, off, value (W, n) for up to W windows per
+    target, in slot order (a later window wins where two overlap); unused: on = inf."""
+    on: dict
+    off: dict
+    value: dict
+
+    def active(self, t, kind: int):
+        """(mask (n,), value (n,)): which targets have an active fault of this kind at time
+        t, and its value (0 where none)."""
+        hit = (t >= self.on[kind]) & (t < self.off[kind])                    # (W, n)
+        value = jnp.zeros_like(self.value[kind][0])
+        for w in range(hit.shape[0]):
+            value = jnp.where(hit[w], self.value[kind][w], value)
+        return jnp.any(hit, axis=0), value
+
+    def drift(self, t):
+        """(n,) sum over active drift windows of value x (t - t_on)."""
+        k = SENSOR_DRIFT
+        hit = (t >= self.on[k]) & (t < self.off[k])
+        return jnp.sum(jnp.where(hit, self.value[k] * (t - self.on[k]), 0.0), axis=0)
+
+
+def target_counts(params) -> dict:
+    return {k: v if isinstance(v, int) else (len(params.sensor_names) if v == "n_sensors" else getattr(params, v))
+            for k, v in TARGET_SPACE.items()}
+
+
+def windows_needed(faults) -> int:
+    """The most windows one (kind, target) has among these fault tuples."""
+    count = {}
+    for kind, target, *_ in faults:
+        count[kind, target] = count.get((kind, target), 0) + 1
+    return max(count.values(), default=0)
+
+
+def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32) -> FaultTable:
+    """Spread (kind, target, t_on, t_off, value) tuples over (W, n) tables per kind."""
+    if windows_needed(faults) > n_windows:
+        raise ValueError(f"more than {n_windows} faults of one kind on one target")
+    on = {k: np.full((n_windows, n), np.inf) for k, n in counts.items()}
+    off = {k: np.full((n_windows, n), np.inf) for k, n in counts.items()}
+    value = {k: np.zeros((n_windows, n)) for k, n in counts.items()}
+    used = {}
+    for kind, target, t_on, t_off, v in faults:
+        if kind == NONE:
+            continue
+        target = max(int(target), 0)
+        w = used.get((kind, target), 0)
+        used[kind, target] = w + 1
+        on[kind][w, target], off[kind][w, target], value[kind][w, target] = t_on, t_off, v
+    cast = lambda d: {k: jnp.asarray(a, dtype) for k, a in d.items()}
+    return FaultTable(on=cast(on), off=cast(off), value=cast(value))

@@ -9,7 +9,7 @@ import numpy as np
 
 from .._pytree import pytree_dataclass
 from ..spec import FEEDBACK_GROUPS, EngineSpec
-from .faults import FaultSlots, fault_slots
+from .faults import FaultSlots, FaultTable, fault_slots, fault_table, target_counts
 from .feedback import channel_groups
 from .params import PlantParams
 
@@ -24,7 +24,8 @@ class ScenarioParams:
     fb_fall: jnp.ndarray         # (N,) the same while falling (lubrication: its own fall time)
     fb_step: jnp.ndarray         # (N,) rate limit x dt, signal unit per step (0 = no limit)
     sensor_noise: jnp.ndarray    # (S,) standard deviation, signal unit
-    faults: FaultSlots
+    faults: FaultSlots           # the slots as given (F,)
+    table: FaultTable            # the same per kind and target, as the step reads them
 
 
 def _lag(tau_s: float, dt_s: float) -> float:
@@ -32,7 +33,7 @@ def _lag(tau_s: float, dt_s: float) -> float:
 
 
 def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, faults=(),
-                    n_slots: int = 8, feedback: dict | None = None,
+                    n_slots: int = 8, n_windows: int = 2, feedback: dict | None = None,
                     noise_scale: float = 1.0) -> ScenarioParams:
     """Defaults from the engine file, for the params' step and dtype. `feedback` overrides
     characteristics per group, e.g. {"ev_pos": {"dead_time_ms": 8.0}}; `noise_scale` scales
@@ -63,4 +64,5 @@ def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, fau
         seed=jnp.asarray(np.uint32(seed % 2 ** 32)), fb_delay=jnp.asarray(pick(delay), jnp.int32),
         fb_rise=jnp.asarray(pick(rise), dtype), fb_fall=jnp.asarray(pick(fall), dtype),
         fb_step=jnp.asarray(pick(step), dtype), sensor_noise=jnp.asarray(noise, dtype),
-        faults=fault_slots(faults, n_slots, dtype))
+        faults=fault_slots(faults, n_slots, dtype),
+        table=fault_table(faults, target_counts(params), n_windows, dtype))

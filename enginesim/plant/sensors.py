@@ -5,7 +5,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import faults as flt
-from .faults import FaultSlots, active, hits
 from .params import PlantParams
 from .scenario import ScenarioParams
 
@@ -33,15 +32,14 @@ def normal(seed, step, n: int, dtype):
 def sense(params: PlantParams, scen: ScenarioParams, t, step, bank, held):
     """bank (N_sig,) true and feedback signals; held (S,) the previous readings.
     Returns (sensed (S,), valid (S,) as 0/1, held (S,))."""
-    f: FaultSlots = scen.faults
+    f = scen.table
     n = params.sensor_src.shape[0]
     value = bank[params.sensor_src]
-    loss, _ = active(f, t, flt.SENSOR_LOSS, n)
-    stuck, _ = active(f, t, flt.SENSOR_STUCK, n)
-    _, offset = active(f, t, flt.SENSOR_OFFSET, n)
-    _, extra_noise = active(f, t, flt.SENSOR_NOISE, n)
-    # drift: value x (t - t_on), summed over active drift slots
-    drift = jnp.sum(jnp.where(hits(f, t, flt.SENSOR_DRIFT, n), (f.value * (t - f.t_on))[:, None], 0.0), axis=0)
+    loss, _ = f.active(t, flt.SENSOR_LOSS)
+    stuck, _ = f.active(t, flt.SENSOR_STUCK)
+    _, offset = f.active(t, flt.SENSOR_OFFSET)
+    _, extra_noise = f.active(t, flt.SENSOR_NOISE)
+    drift = f.drift(t)
     z = normal(scen.seed, step, n, value.dtype)
     reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
     reading = jnp.where(stuck, held, reading)

@@ -33,7 +33,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     local1 = local0 + dphi
 
     # 1. actuation
-    act = actuate(params, inputs, scen.faults, t, local0, dphi, state.ev_lift, state.gav_pos)
+    act = actuate(params, inputs, scen.table, t, local0, dphi, state.ev_lift, state.gav_pos)
 
     # 2. fuel systems: injectors at the current rail pressure, pumps, rails
     inj_e, inj_v = fuel.injector_step(params.inj, state.rail_p, state.inj_elapsed, inputs.inj_soi,

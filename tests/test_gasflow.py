@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
+from enginesim import plant
 from enginesim.plant.actuation import window_overlap
 from enginesim.plant.gasflow import mass_flow
 
@@ -63,3 +64,18 @@ def test_window_overlap_matches_brute_force(start, width, a0, span):
     got = float(window_overlap(jnp.float64(start), jnp.float64(start + width),
                                jnp.float64(a0), jnp.float64(a0 + span)))
     assert got == pytest.approx(brute_overlap(start, start + width, a0, a0 + span), abs=5e-4 * max(span, 1e-3) + 1e-9)
+
+
+@pytest.mark.parametrize("dtype, rel", [("float32", 1e-6), ("float64", 1e-11)])
+def test_flow_function_polynomial_matches_the_closed_form(x62, dtype, rel):
+    """psi = sqrt(1 - pr) x polynomial (what the step evaluates) against the paper's closed
+    form in float64 over the whole subcritical range. float32: the whole flow expression is
+    within 1e-6 (measured 6.2e-7; the closed form evaluated in float32 is off by 2.8e-6)."""
+    from enginesim.plant.params import flow_function
+    params = plant.make_params(x62, dtype=dtype)
+    pr = np.linspace(float(params.pr_crit), float(params.pr_lin), 997)
+    p_up, t = 20e5, 600.0
+    got = np.asarray(mass_flow(params, np.asarray(1e-3, dtype), np.asarray(p_up, dtype), np.asarray(t, dtype),
+                               np.asarray(pr * p_up, dtype), np.asarray(t, dtype)))
+    want = 1e-3 * p_up / np.sqrt(float(params.gas_r) * t) * flow_function(pr, float(params.kappa))
+    np.testing.assert_allclose(got, want, rtol=rel)

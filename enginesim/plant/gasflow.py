@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import jax.numpy as jnp
+from jax import lax
 
 from .params import PlantParams
 
@@ -15,18 +16,22 @@ def mass_flow(params: PlantParams, cda, p_a, t_a, p_b, t_b, gas_r=None):
     above `pr_lin` a straight line to zero at equal pressures: the true flow function has an
     infinite slope there, which makes an explicit 1 ms step chatter.
     """
-    k = params.kappa
     forward = p_a >= p_b
     p_up = jnp.where(forward, p_a, p_b)
     p_dn = jnp.where(forward, p_b, p_a)
     t_up = jnp.where(forward, t_a, t_b)
     pr = p_dn / p_up
     prc = jnp.clip(pr, params.pr_crit, params.pr_lin)
-    lpr = jnp.log(prc)
-    psi_sub = jnp.sqrt(jnp.maximum(
-        2.0 * k / (k - 1.0) * (jnp.exp(2.0 / k * lpr) - jnp.exp((k + 1.0) / k * lpr)), 0.0))
+    # psi = sqrt(2k/(k-1) (pr^(2/k) - pr^((k+1)/k))) as sqrt(1 - pr) x a fitted polynomial
+    # (params.flow_polynomial): the step's costliest function without its log and exps
+    u = (prc - params.pr_mid) * params.pr_scale
+    c = params.psi_poly
+    poly = c[-1]
+    for j in range(c.shape[0] - 2, -1, -1):
+        poly = poly * u + c[j]
+    psi_sub = jnp.sqrt(1.0 - prc) * poly
     psi_near = params.psi_lin * (1.0 - pr) / (1.0 - params.pr_lin)
     psi = jnp.where(pr > params.pr_lin, psi_near, psi_sub)
     r = params.gas_r if gas_r is None else gas_r
-    mdot = cda * p_up * jnp.sqrt(1.0 / (r * t_up)) * psi
+    mdot = cda * p_up * lax.rsqrt(r * t_up) * psi
     return jnp.where(forward, mdot, -mdot)

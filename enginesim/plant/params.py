@@ -109,6 +109,9 @@ class PlantParams:
     pr_crit: jnp.ndarray            # critical pressure ratio
     pr_lin: jnp.ndarray             # start of the linearised region near 1
     psi_lin: jnp.ndarray            # flow function at pr_lin
+    psi_poly: jnp.ndarray           # (D+1,) psi(pr) / sqrt(1 - pr) as a polynomial in u, see flow_polynomial
+    pr_mid: jnp.ndarray             # u = (pr - pr_mid) * pr_scale maps [pr_crit, pr_lin] to [-1, 1]
+    pr_scale: jnp.ndarray
     # mechanics
     inertia: jnp.ndarray            # kg m2
     fric_torque: jnp.ndarray        # N m, running
@@ -153,6 +156,18 @@ def flow_function(pr, kappa):
     return np.sqrt(2 * kappa / (kappa - 1) * (pr ** (2 / kappa) - pr ** ((kappa + 1) / kappa)))
 
 
+def flow_polynomial(kappa, pr_lo, pr_hi, degree):
+    """Power-series coefficients (lowest first) in u = (pr - mid) * scale of
+    psi(pr) / sqrt(1 - pr) on [pr_lo, pr_hi], a Chebyshev fit: the quotient is smooth
+    there, so psi = sqrt(1 - pr) * poly(u) costs one square root instead of a logarithm, two
+    exponentials and a square root. Relative error 1.2e-7 at degree 6, 5e-13 at 12 (x62df)."""
+    from numpy.polynomial import chebyshev
+    mid, scale = 0.5 * (pr_lo + pr_hi), 2.0 / (pr_hi - pr_lo)
+    pr = np.linspace(pr_lo, pr_hi, 4001)
+    fit = chebyshev.chebfit((pr - mid) * scale, flow_function(pr, kappa) / np.sqrt(1.0 - pr), degree)
+    return chebyshev.cheb2poly(fit), mid, scale
+
+
 def piston_travel(spec: EngineSpec, phi_rad: float) -> float:
     """Piston travel from TDC (m) at a crank angle, for building params in NumPy."""
     g = spec.geometry
@@ -174,6 +189,10 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
     k = gas.kappa
     r_gas = gas.gas_constant_j_per_kg_k
     cv = r_gas / (k - 1)
+    pr_crit = (2 / (k + 1)) ** (k / (k - 1))
+    # the flow-function polynomial to the dtype's resolution
+    poly, pr_mid, pr_scale = flow_polynomial(k, pr_crit, gas.linear_flow_pressure_ratio,
+                                             6 if dtype == jnp.float32 else 12)
     lift = ev.max_lift_mm / 1e3
     # Friction torque from a mean effective pressure (paper sec. "Torque computation"):
     # M = p_fric N d^2 r / 4, which is the two-stroke work p V_s N per 2 pi.
@@ -192,8 +211,9 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         sa_cda=sa.flow_coefficient * math.pi / 4 * (sa.valve_diameter_mm / 1e3) ** 2,
         sa_p=sa.supply_pressure_bar * BAR, sa_t=sa.supply_temperature_c + T0_C,
         kappa=k, gas_r=r_gas, cv=cv, cp=cv + r_gas,
-        pr_crit=(2 / (k + 1)) ** (k / (k - 1)), pr_lin=gas.linear_flow_pressure_ratio,
+        pr_crit=pr_crit, pr_lin=gas.linear_flow_pressure_ratio,
         psi_lin=flow_function(gas.linear_flow_pressure_ratio, k),
+        psi_poly=poly, pr_mid=pr_mid, pr_scale=pr_scale,
         inertia=mech.inertia_kg_m2, fric_torque=fric(mech.friction_mep_bar),
         fric_torque_stand=fric(mech.friction_mep_standstill_bar), prop_k=prop_k,
         rated_power=spec.engine.rated_power_kw * 1e3,

@@ -2,6 +2,8 @@
 the brax / MJX speed tests: one JSON line per configuration.
 
     python benchmarks/throughput.py [--quick] [--out FILE] [--seconds S]
+        [--engine x62df x92] [--batch 1 16 256 1024] [--mode fused host] [--devices one all]
+        [--dtype float32 float64]      (each narrows the grid; --quick: x62df, batch 256, float32)
 
 Per configuration: engine, batch, dt, mode (fused/host), devices (count and kind), dtype,
 steps, compile seconds (first call minus a repeat call of the same shape), run seconds,
@@ -32,7 +34,7 @@ from enginesim.records import controller_inputs
 
 FULL = dict(engine=("x62df", "x92"), batch=(1, 16, 256, 1024), mode=("fused", "host"), devices=("one", "all"),
             dtype=("float32", "float64"))
-QUICK = dict(engine=("x62df",), batch=(16, 256), mode=("fused", "host"), devices=("one", "all"),
+QUICK = dict(engine=("x62df",), batch=(256,), mode=("fused", "host"), devices=("one", "all"),
              dtype=("float32",))
 
 
@@ -106,11 +108,15 @@ def measure(engine, batch, mode, devices, dtype, seconds, dt_s, ecs_period_s, ro
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="x62df, batch 16 and 256, float32 only")
+    ap.add_argument("--quick", action="store_true", help="x62df, batch 256, float32 only")
+    for key, values in FULL.items():
+        ap.add_argument(f"--{key}", nargs="+", type=int if key == "batch" else str, default=None,
+                        help=f"default: {' '.join(map(str, values))}")
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds (default 4, quick 2)")
     ap.add_argument("--out", help="also write the lines to this JSON file (a list)")
     a = ap.parse_args()
-    grid = QUICK if a.quick else FULL
+    grid = dict(QUICK if a.quick else FULL)
+    grid.update({k: tuple(getattr(a, k)) for k in FULL if getattr(a, k) is not None})
     seconds = a.seconds or (2.0 if a.quick else 4.0)
     lines, roofs = [], {}
     for engine, batch, mode, devices, dtype in itertools.product(*grid.values()):

@@ -52,6 +52,8 @@ def main(argv=None) -> int:
     d.add_argument("--batch", type=int, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)
     args = p.parse_args(argv)
+    from .devices import enable_compilation_cache
+    enable_compilation_cache()
     try:
         return args.fn(args)
     except EngineFileError as e:

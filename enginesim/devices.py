@@ -21,6 +21,20 @@ def configure_cpu_devices() -> None:
         pass        # backends already initialised by the importer: keep their devices
 
 
+def enable_compilation_cache(path: str | None = None) -> str | None:
+    """JAX's persistent compilation cache (default for the CLI): a second process with the
+    same engine and batch shape loads its programs instead of compiling them. Directory:
+    `path`, else ENGINESIM_CACHE_DIR (empty: off), else ~/.cache/enginesim/xla."""
+    path = path if path is not None else os.environ.get("ENGINESIM_CACHE_DIR",
+                                                        os.path.join(os.path.expanduser("~"), ".cache", "enginesim", "xla"))
+    if not path:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
+
+
 def pick_devices(devices=None) -> list:
     """None: all local devices; an int: the first n; or a list of jax devices."""
     local = jax.local_devices()

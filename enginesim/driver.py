@@ -31,7 +31,7 @@ from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
 from .plant.params import BAR
 from .records import Window, command_frame, controller_inputs, plant_frame, resolved_frame
-from .results import Failure, Results
+from .results import Failure, RecordSink, Results
 from .scenario import ScenarioError, make_batch
 from .spec import EngineSpec
 
@@ -187,14 +187,16 @@ def _window_starts(windows, names, b, dt_s):
 
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
              record_hz: float = 100.0, mode: str = "fused", devices=None, progress=None,
-             dtype="float32", chunk_s: float = 10.0, windows=()) -> Results:
+             dtype="float32", chunk_s: float = 10.0, windows=(), out=None) -> Results:
     """Run scenarios against a controller (default: the reference ECS).
 
     mode "fused" traces `controller.step` into the plant scan (pure JAX); "host" calls it
     in Python once per ECS period with NumPy arrays. `devices`: None for all local
     devices, an int for the first n. `windows`: `es.Window`s of crank-angle resolved
     records (every plant step). `progress`: a callable taking the fraction done, or True
-    for a progress bar on stderr."""
+    for a progress bar on stderr. `out`: a results directory the timeseries is streamed to
+    chunk by chunk (memory then stays flat with the horizon); `Results.write(out)` adds the
+    other tables and the manifest."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     if mode not in MODES:
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -258,32 +260,36 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     if mode == "fused":
         ctrl, inputs = shard((ctrl, inputs), sharding)
 
+    sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
+                      getattr(controller, "mode_names", {}), out=out)
+
+    def take(first, rec):
+        """Records first .. first + T of the chunk, (T, B, ...) -> (B, T, ...) real scenarios."""
+        n = min(next(iter(rec.values())).shape[0], n_total - first)
+        sink.add((np.arange(first, first + n) + 1) * rec_dt, {k: np.swapaxes(v[:n], 0, 1)[:n_real] for k, v in rec.items()})
+
     bar = _progress(progress, n_total)
     t_start = time.perf_counter()
-    pieces, done = [], 0
+    done = 0
     if mode == "fused":
         carry = (plant_carry, ctrl, inputs)
         while done < n_total:
             carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
                                       controller=controller, n_records=n_chunk, per_record=per_record,
                                       n_ecs=n_ecs, layout=layout)
-            pieces.append(jax.tree.map(lambda a: np.asarray(a), rec))
+            take(done, jax.tree.map(np.asarray, rec))
             cycles.take(carry[0][3], carry[0][0].cycle.cycles)
             done += n_chunk
             bar(min(done, n_total))
         plant_carry = carry[0]
-        records = {k: np.swapaxes(np.concatenate([p[k] for p in pieces], axis=0)[:n_total], 0, 1)
-                   for k in pieces[0]}
     else:
-        plant_carry, records = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
-                                          plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles)
+        plant_carry = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
+                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take)
     wall_s = time.perf_counter() - t_start
     state, hl, bufs, _ = plant_carry
-    records = {k: v[:n_real] for k, v in records.items()}
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
-    t_s = (np.arange(n_total) + 1) * rec_dt
     crank = [(w, np.asarray(buf)[:n_real]) for w, buf in zip(windows, bufs)]
-    return Results(spec, batch, t_s, records, dt_s=dt_s, failures=failures, windows=crank, cycles=cycles.rows(),
+    return Results(spec, batch, sink, dt_s=dt_s, failures=failures, windows=crank, cycles=cycles.rows(),
                    alarm_names=tuple(getattr(controller, "alarm_names", ())),
                    mode_names=dict(getattr(controller, "mode_names", {})),
                    run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz, "dtype": str(fdt),
@@ -292,7 +298,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
 
 
 def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
-               per_record, n_ecs, layout, bar, n_chunk, cycles):
+               per_record, n_ecs, layout, bar, n_chunk, cycles, take):
     """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
@@ -307,7 +313,7 @@ def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, wi
     out_packer = Packer.of(out_like)
     fdt = np.dtype(params.dt_s.dtype)
     dt = float(params.dt_s)
-    samples, relief_acc = [], np.zeros((b, 2), bool)
+    samples, relief_acc, done = [], np.zeros((b, 2), bool), 0
     for k in range(n_total * per_record):
         cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
         plant_carry, out = _host_period(params, scen, table, template_b, load, win_start, plant_carry, cmd_in,
@@ -324,11 +330,14 @@ def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, wi
                             **{f"ecs_{k2}" if k2 == "mode" else k2: v for k2, v in status.items()},
                             "relief_open": relief_acc, "failed": out["failed"]})
             relief_acc = np.zeros((b, 2), bool)
-            bar(len(samples))
-            if len(samples) % n_chunk == 0 or len(samples) == n_total:
+            bar(done + len(samples))
+            if len(samples) == n_chunk or done + len(samples) == n_total:
+                # (T, B, ...) as the fused scan returns them
+                take(done, {key: np.stack([x[key] for x in samples], axis=0) for key in samples[0]})
                 cycles.take(plant_carry[3], plant_carry[0].cycle.cycles)
-    records = {key: np.stack([s[key] for s in samples], axis=1) for key in samples[0]}
-    return plant_carry, records
+                done += len(samples)
+                samples = []
+    return plant_carry
 
 
 class CycleCollector:

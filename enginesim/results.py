@@ -66,14 +66,16 @@ class _Tables:
     def write(self, path) -> Path:
         """Write the results directory; returns its path."""
         out = Path(path)
-        (out / "timeseries").mkdir(parents=True, exist_ok=True)
-        ts = self.timeseries()
-        names = list(self.scenarios().scenario)
-        for old in (out / "timeseries").glob("part-*.parquet"):
-            old.unlink()
-        for k in range(0, max(len(names), 1), SCENARIOS_PER_FILE):
-            part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
-            _write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
+        streamed = getattr(getattr(self, "sink", None), "out", None)
+        if streamed is None or streamed.resolve() != out.resolve():
+            (out / "timeseries").mkdir(parents=True, exist_ok=True)
+            ts = self.timeseries()
+            names = list(self.scenarios().scenario)
+            for old in (out / "timeseries").glob("part-*.parquet"):
+                old.unlink()
+            for k in range(0, max(len(names), 1), SCENARIOS_PER_FILE):
+                part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
+                _write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
         for name in ("scenarios", "cycles", "events", "crank"):
             _write_parquet(self._table(name), out / f"{name}.parquet")
         _write_atomic(out / "manifest.json", json.dumps(self.manifest(), indent=2, default=str).encode())
@@ -109,14 +111,100 @@ def _versions() -> dict:
             "pyarrow": pa.__version__}
 
 
-class Results(_Tables):
-    """A run's records: (B, T, ...) arrays at the record rate, per scenario its complete
-    cycles (cycle numbers, (N, C, 4) pmax bar, pmax deg, IMEP bar, completion time),
-    failures, crank-angle window buffers and the controller's alarm and mode names."""
+class RecordSink:
+    """Takes a run's records chunk by chunk, so memory does not grow with the horizon: the
+    timeseries rows of each chunk are kept as one frame, or, with `out`, written at once as
+    a Parquet part under out/timeseries/ and dropped; the ECS mode/alarm and relief-valve
+    flags become event rows at their edges, carried across chunks. Rows after a scenario's
+    duration or its failure are not kept."""
 
-    def __init__(self, spec, batch, t_s, records, *, dt_s, cycles, failures=None, windows=(), alarm_names=(),
+    def __init__(self, names, duration_s, alarm_names=(), mode_names=None, out=None):
+        self.names, self.duration_s = tuple(names), np.asarray(duration_s, float)
+        self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
+        self.out = Path(out) if out is not None else None
+        self.frames, self.event_rows, self.parts = [], [], 0
+        n = len(self.names)
+        self.last_mode = np.full(n, np.iinfo(np.int64).min)
+        self.last_alarms, self.last_relief = None, np.zeros((n, len(RAILS)), bool)
+        if self.out is not None:
+            (self.out / "timeseries").mkdir(parents=True, exist_ok=True)
+            for old in (self.out / "timeseries").glob("part-*.parquet"):
+                old.unlink()
+
+    def add(self, t_s, records):
+        """t_s (T,), records {name: (B, T, ...)} for this chunk (B = the real scenarios)."""
+        keep = (t_s[None, :] <= self.duration_s[:, None] + 1e-9) & ~np.asarray(records["failed"], bool)
+        cols = {}
+        for k in signal_order(records):
+            v = records[k]
+            if k in _NOT_SIGNALS:
+                continue
+            if v.ndim == 2:
+                cols[k] = v
+            else:
+                cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
+        rows = np.nonzero(keep)
+        frame = pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0], self.names), "t_s": t_s[rows[1]],
+                              **{k: v[rows] for k, v in cols.items()}})
+        if self.out is not None:
+            _write_parquet(frame.assign(scenario=frame.scenario.astype(str)),
+                           self.out / "timeseries" / f"part-{self.parts:05d}.parquet")
+        else:
+            self.frames.append(frame)
+        self.parts += 1
+        self._edges(t_s, records, keep)
+
+    def _edges(self, t_s, records, keep):
+        add = lambda b, t, source, code, state="", detail="": self.event_rows.append(
+            {"scenario": self.names[b], "t_s": float(t), "source": source, "code": code, "state": state,
+             "detail": detail})
+        for b in range(len(self.names)):
+            idx = np.flatnonzero(keep[b])
+            if not idx.size:
+                continue
+            t = t_s[idx]
+            if "ecs_mode" in records:
+                mode = np.asarray(records["ecs_mode"][b, idx], np.int64)
+                prev = np.r_[self.last_mode[b], mode[:-1]]
+                for r in np.flatnonzero(mode != prev):
+                    add(b, t[r], "ecs", "mode", "", self.mode_names.get(int(mode[r]), str(int(mode[r]))))
+                self.last_mode[b] = mode[-1]
+            if "alarms" in records:
+                a = np.asarray(records["alarms"][b, idx], bool)
+                if self.last_alarms is None:
+                    self.last_alarms = np.zeros((len(self.names), a.shape[1]), bool)
+                self.last_alarms[b] = _edges(a, t, self.alarm_names, self.last_alarms[b],
+                                             lambda tt, code, state: add(b, tt, "ecs", code, state))
+            self.last_relief[b] = _edges(records["relief_open"][b, idx], t,
+                                         [f"relief_valve_{r}_rail" for r in RAILS], self.last_relief[b],
+                                         lambda tt, code, state: add(b, tt, "plant", code, state))
+
+    def timeseries(self) -> pd.DataFrame:
+        if self.out is not None:
+            return _read_timeseries(self.out / "timeseries", self.names)
+        if not self.frames:
+            return pd.DataFrame(columns=["scenario", "t_s"])
+        df = pd.concat(self.frames, ignore_index=True)
+        df = df.sort_values(["scenario", "t_s"], kind="stable").reset_index(drop=True)
+        df["scenario"] = df.scenario.astype(str)
+        return df
+
+
+def _read_timeseries(path: Path, names) -> pd.DataFrame:
+    """The Parquet dataset in scenario order, then time (parts are written chunk by chunk)."""
+    df = pq.read_table(path).to_pandas()
+    order = pd.Categorical(df.scenario, categories=list(names), ordered=True)
+    return df.assign(_o=order).sort_values(["_o", "t_s"], kind="stable").drop(columns="_o").reset_index(drop=True)
+
+
+class Results(_Tables):
+    """A run: its records as taken by a `RecordSink`, per scenario its complete cycles
+    (cycle numbers, (N, C, 4) pmax bar, pmax deg, IMEP bar, completion time), failures,
+    crank-angle window buffers and the controller's alarm and mode names."""
+
+    def __init__(self, spec, batch, sink: RecordSink, *, dt_s, cycles, failures=None, windows=(), alarm_names=(),
                  mode_names=None, run=None, campaign=None):
-        self.spec, self.batch, self.t_s, self.records, self.dt_s = spec, batch, t_s, records, dt_s
+        self.spec, self.batch, self.sink, self.dt_s = spec, batch, sink, dt_s
         self.failures = failures or {}
         self.cycle_rows = cycles
         self.windows = list(windows)
@@ -139,9 +227,6 @@ class Results(_Tables):
         f = self.failures.get(self.names[b])
         return min(end, f.t_s) if f else end
 
-    def _keep(self, b):
-        return self.t_s <= self._end(b) + 1e-9
-
     def _build_scenarios(self):
         s = self.batch.scenarios
         f = [self.failures.get(x.name) for x in s]
@@ -155,20 +240,7 @@ class Results(_Tables):
             "failed_stage": [x.stage if x else "" for x in f], "failed_detail": [x.detail if x else "" for x in f]})
 
     def _build_timeseries(self):
-        cols = {}
-        for k in signal_order(self.records):
-            v = self.records[k]
-            if k in _NOT_SIGNALS:
-                continue
-            if v.ndim == 2:
-                cols[k] = v
-            else:
-                cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
-        frames = []
-        for b, name in enumerate(self.names):
-            keep = self._keep(b)
-            frames.append(pd.DataFrame({"scenario": name, "t_s": self.t_s[keep], **{k: v[b, keep] for k, v in cols.items()}}))
-        return pd.concat(frames, ignore_index=True)
+        return self.sink.timeseries()
 
     def _build_cycles(self):
         cols = ["scenario", "cycle", "t_s"] + [f"{k}_{j + 1}" for k in ("pmax_bar", "pmax_deg", "imep_bar")
@@ -197,20 +269,10 @@ class Results(_Tables):
             for c in sc.commands:
                 if c.t_s <= end:
                     add(sc.name, c.t_s, "rcs", "command", "", _describe(c, skip=("t_s",)))
-            keep = self._keep(b)
-            t = self.t_s[keep]
-            if "ecs_mode" in self.records:
-                mode = self.records["ecs_mode"][b, keep]
-                for r in np.flatnonzero(np.r_[True, mode[1:] != mode[:-1]]):
-                    add(sc.name, t[r], "ecs", "mode", "", self.mode_names.get(int(mode[r]), str(int(mode[r]))))
-            if "alarms" in self.records:
-                _edges(self.records["alarms"][b, keep], t, self.alarm_names,
-                       lambda tt, code, state: add(sc.name, tt, "ecs", code, state))
-            _edges(self.records["relief_open"][b, keep], t, [f"relief_valve_{r}_rail" for r in RAILS],
-                   lambda tt, code, state: add(sc.name, tt, "plant", code, state))
             if sc.name in self.failures:
                 f = self.failures[sc.name]
                 add(sc.name, f.t_s, "driver", "scenario_failed", "on", f"{f.stage}: {f.detail}")
+        rows += self.sink.event_rows
         df = pd.DataFrame(rows, columns=["scenario", "t_s", "source", "code", "state", "detail"])
         order = {n: i for i, n in enumerate(self.names)}
         return (df.assign(_o=df.scenario.map(order)).sort_values(["_o", "t_s"], kind="stable")
@@ -252,15 +314,16 @@ def _signal_widths(spec) -> dict:
     return {"crank_deg": 1, "speed_rpm": 1, "rail_p_bar": 1, "p_cyl_bar": c, "v_cyl_l": c, "heat_rate_kw": c}
 
 
-def _edges(flags, t, names, add):
-    """on/off events where a (T, N) flag array changes (on at the first sample if set)."""
+def _edges(flags, t, names, prev, add):
+    """on/off events where a (T, N) flag array changes, starting from `prev` (N,);
+    returns the last flags."""
     flags = np.asarray(flags, bool)
     if flags.ndim == 1:
         flags = flags[:, None]
-    prev = np.zeros_like(flags[:1])
-    change = np.concatenate([prev, flags], axis=0)
+    change = np.concatenate([np.asarray(prev, bool)[None, :], flags], axis=0)
     for r, j in zip(*np.nonzero(change[1:] != change[:-1])):
         add(t[r], names[j] if j < len(names) else f"alarm_{j}", "on" if flags[r, j] else "off")
+    return flags[-1]
 
 
 def _describe(obj, skip=("t_on_s", "t_off_s")) -> str:
@@ -283,7 +346,7 @@ class StoredResults(_Tables):
 
     def _table(self, name):
         if name == "timeseries":
-            return pq.read_table(self.path / "timeseries").to_pandas()
+            return _read_timeseries(self.path / "timeseries", list(self.scenarios().scenario))
         return pd.read_parquet(self.path / f"{name}.parquet")
 
 

@@ -203,3 +203,17 @@ def test_cycles_do_not_depend_on_the_record_rate(fused):
         assert len(g) >= 2 and np.isfinite(g.filter(like="pmax_bar_").values).all(), name
     warm = ref[ref.scenario == "rail_a_lost"]
     assert warm.filter(like="pmax_bar_").values.min() > 80.0
+
+
+def test_streamed_timeseries_equals_the_in_memory_one(fused, tmp_path):
+    """With `out`, each chunk's rows go to a Parquet part at once (1 s chunks: 3 parts);
+    the tables equal those of the run kept in memory, and write() completes the directory."""
+    out = tmp_path / "streamed"
+    res = es.simulate("x62df", mixed(), windows=[WIN], out=out, chunk_s=1.0)
+    assert len(list((out / "timeseries").glob("part-*.parquet"))) == 3
+    pd.testing.assert_frame_equal(res.timeseries(), fused.timeseries())
+    pd.testing.assert_frame_equal(res.events(), fused.events())
+    res.write(out)
+    back = es.open_results(out)
+    pd.testing.assert_frame_equal(back.timeseries(), fused.timeseries(), check_dtype=False)
+    assert back.manifest()["scenarios"] == 4

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 import warnings
 from functools import partial
@@ -187,7 +188,8 @@ def _window_starts(windows, names, b, dt_s):
 
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
              record_hz: float = 100.0, mode: str = "fused", devices=None, progress=None,
-             dtype="float32", chunk_s: float = 10.0, windows=(), out=None) -> Results:
+             dtype="float32", chunk_s: float = 10.0, windows=(), out=None,
+             max_batch: int | None = None) -> Results:
     """Run scenarios against a controller (default: the reference ECS).
 
     mode "fused" traces `controller.step` into the plant scan (pure JAX); "host" calls it
@@ -196,7 +198,9 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     records (every plant step). `progress`: a callable taking the fraction done, or True
     for a progress bar on stderr. `out`: a results directory the timeseries is streamed to
     chunk by chunk (memory then stays flat with the horizon); `Results.write(out)` adds the
-    other tables and the manifest."""
+    other tables and the manifest. `max_batch`: the most scenarios run at once (default:
+    what fits in a quarter of the memory); larger batches run as equal sub-batches through
+    one compiled program, with the same results."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     if mode not in MODES:
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -219,14 +223,61 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
             raise ScenarioError(f"windows: expected es.Window, got {type(w).__name__}")
         w.check(batch.names, float(batch.duration_s.max()))
     controller = controller or ReferenceECS(spec, params, ecs_period_s)
-    n_real = len(batch.names)
-    # at least two scenarios per device: XLA compiles a batch of one to scalar code that
-    # rounds differently from the vector code of larger batches; from two up a scenario's
-    # results do not depend on its batch (bit for bit), so a replay alone reproduces it
-    b = max(-(-n_real // len(devs)), 2) * len(devs)
     rec_dt = per_record * n_ecs * dt_s
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))
+    if max_batch is None:
+        max_batch = _fitting_batch(spec, batch, n_chunk)
+    if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
+        raise ScenarioError(f"max_batch: expected a positive integer, got {max_batch!r}")
+    sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
+                      getattr(controller, "mode_names", {}), out=out)
+    cycles, failures, crank = [], {}, []
+    bar = _progress(progress, n_total * -(-len(batch.names) // max_batch))
+    t_start = time.perf_counter()
+    # batches larger than memory run as equal sub-batches through one compiled program, each
+    # with at least two rows per device: XLA compiles a batch of one to scalar code that
+    # rounds differently from the vector code of larger batches; from two up a scenario's
+    # results do not depend on its batch, bit for bit, so a replay alone reproduces it
+    rows = max(-(-min(len(batch.names), max_batch) // len(devs)), 2) * len(devs)
+    for k, first in enumerate(range(0, len(batch.names), max_batch)):
+        group = batch if max_batch >= len(batch.names) else make_batch(
+            spec, params, batch.scenarios[first:first + max_batch], n_slots=batch.scen.faults.kind.shape[1],
+            n_commands=batch.commands.t_s.shape[1])
+        c, f, w = _run_group(spec, params, group, controller, devs, rows, windows, sink, first, mode, dtype, dt_s,
+                             n_ecs, per_record, n_total, n_chunk, lambda n, k=k: bar(k * n_total + n))
+        cycles += c
+        failures.update(f)
+        crank.append(w)
+    wall_s = time.perf_counter() - t_start
+    crank = [(w, np.concatenate([g[i] for g in crank])) for i, w in enumerate(windows)]
+    return Results(spec, batch, sink, dt_s=dt_s, failures=failures, windows=crank, cycles=cycles,
+                   alarm_names=tuple(getattr(controller, "alarm_names", ())),
+                   mode_names=dict(getattr(controller, "mode_names", {})),
+                   run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz,
+                        "dtype": str(params.dt_s.dtype), "devices": len(devs), "device_kind": devs[0].device_kind,
+                        "wall_s": wall_s, "controller": type(controller).__name__, "max_batch": max_batch})
+
+
+def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
+    """How many scenarios fit in a quarter of the machine's memory: the state and a chunk of
+    records per scenario, each held a few times over (device, host, table)."""
+    state_b = sum(x.nbytes for x in jax.tree.leaves(batch.state)) / len(batch.names)
+    cols = 16 + 4 * spec.n_cyl + spec.fuel_pumps.count + 32
+    per = 4 * state_b + 4 * n_chunk * cols * 8
+    try:
+        mem = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        mem = 8 << 30
+    return max(8, int(share * mem / per))
+
+
+def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, mode, dtype, dt_s, n_ecs,
+               per_record, n_total, n_chunk, bar):
+    """One (sub-)batch of n_real scenarios on b rows; its records go to the sink at `offset`.
+    Returns its cycle rows, failures and crank-window buffers."""
+    n_real = len(batch.names)
+    rec_dt = per_record * n_ecs * dt_s
 
     fdt = params.dt_s.dtype
     table = {"t_s": batch.commands.t_s, **batch.commands.values,
@@ -260,16 +311,12 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     if mode == "fused":
         ctrl, inputs = shard((ctrl, inputs), sharding)
 
-    sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
-                      getattr(controller, "mode_names", {}), out=out)
-
     def take(first, rec):
         """Records first .. first + T of the chunk, (T, B, ...) -> (B, T, ...) real scenarios."""
         n = min(next(iter(rec.values())).shape[0], n_total - first)
-        sink.add((np.arange(first, first + n) + 1) * rec_dt, {k: np.swapaxes(v[:n], 0, 1)[:n_real] for k, v in rec.items()})
+        sink.add((np.arange(first, first + n) + 1) * rec_dt,
+                 {k: np.swapaxes(v[:n], 0, 1)[:n_real] for k, v in rec.items()}, offset)
 
-    bar = _progress(progress, n_total)
-    t_start = time.perf_counter()
     done = 0
     if mode == "fused":
         carry = (plant_carry, ctrl, inputs)
@@ -285,16 +332,9 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     else:
         plant_carry = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
                                  plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take)
-    wall_s = time.perf_counter() - t_start
     state, hl, bufs, _ = plant_carry
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
-    crank = [(w, np.asarray(buf)[:n_real]) for w, buf in zip(windows, bufs)]
-    return Results(spec, batch, sink, dt_s=dt_s, failures=failures, windows=crank, cycles=cycles.rows(),
-                   alarm_names=tuple(getattr(controller, "alarm_names", ())),
-                   mode_names=dict(getattr(controller, "mode_names", {})),
-                   run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz, "dtype": str(fdt),
-                        "devices": len(devs), "device_kind": devs[0].device_kind, "wall_s": wall_s,
-                        "controller": type(controller).__name__})
+    return cycles.rows(), failures, [np.asarray(buf)[:n_real] for buf in bufs]
 
 
 def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,

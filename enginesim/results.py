@@ -131,9 +131,11 @@ class RecordSink:
             for old in (self.out / "timeseries").glob("part-*.parquet"):
                 old.unlink()
 
-    def add(self, t_s, records):
-        """t_s (T,), records {name: (B, T, ...)} for this chunk (B = the real scenarios)."""
-        keep = (t_s[None, :] <= self.duration_s[:, None] + 1e-9) & ~np.asarray(records["failed"], bool)
+    def add(self, t_s, records, offset=0):
+        """t_s (T,), records {name: (B, T, ...)} for this chunk of the B real scenarios from
+        `offset` on (a sub-batch)."""
+        dur = self.duration_s[offset:offset + records["failed"].shape[0]]
+        keep = (t_s[None, :] <= dur[:, None] + 1e-9) & ~np.asarray(records["failed"], bool)
         cols = {}
         for k in signal_order(records):
             v = records[k]
@@ -144,7 +146,7 @@ class RecordSink:
             else:
                 cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
         rows = np.nonzero(keep)
-        frame = pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0], self.names), "t_s": t_s[rows[1]],
+        frame = pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0] + offset, self.names), "t_s": t_s[rows[1]],
                               **{k: v[rows] for k, v in cols.items()}})
         if self.out is not None:
             _write_parquet(frame.assign(scenario=frame.scenario.astype(str)),
@@ -152,30 +154,31 @@ class RecordSink:
         else:
             self.frames.append(frame)
         self.parts += 1
-        self._edges(t_s, records, keep)
+        self._edges(t_s, records, keep, offset)
 
-    def _edges(self, t_s, records, keep):
+    def _edges(self, t_s, records, keep, offset):
         add = lambda b, t, source, code, state="", detail="": self.event_rows.append(
             {"scenario": self.names[b], "t_s": float(t), "source": source, "code": code, "state": state,
              "detail": detail})
-        for b in range(len(self.names)):
-            idx = np.flatnonzero(keep[b])
+        for i in range(keep.shape[0]):
+            b = i + offset
+            idx = np.flatnonzero(keep[i])
             if not idx.size:
                 continue
             t = t_s[idx]
             if "ecs_mode" in records:
-                mode = np.asarray(records["ecs_mode"][b, idx], np.int64)
+                mode = np.asarray(records["ecs_mode"][i, idx], np.int64)
                 prev = np.r_[self.last_mode[b], mode[:-1]]
                 for r in np.flatnonzero(mode != prev):
                     add(b, t[r], "ecs", "mode", "", self.mode_names.get(int(mode[r]), str(int(mode[r]))))
                 self.last_mode[b] = mode[-1]
             if "alarms" in records:
-                a = np.asarray(records["alarms"][b, idx], bool)
+                a = np.asarray(records["alarms"][i, idx], bool)
                 if self.last_alarms is None:
                     self.last_alarms = np.zeros((len(self.names), a.shape[1]), bool)
                 self.last_alarms[b] = _edges(a, t, self.alarm_names, self.last_alarms[b],
                                              lambda tt, code, state: add(b, tt, "ecs", code, state))
-            self.last_relief[b] = _edges(records["relief_open"][b, idx], t,
+            self.last_relief[b] = _edges(records["relief_open"][i, idx], t,
                                          [f"relief_valve_{r}_rail" for r in RAILS], self.last_relief[b],
                                          lambda tt, code, state: add(b, tt, "plant", code, state))
 

@@ -217,3 +217,16 @@ def test_streamed_timeseries_equals_the_in_memory_one(fused, tmp_path):
     back = es.open_results(out)
     pd.testing.assert_frame_equal(back.timeseries(), fused.timeseries(), check_dtype=False)
     assert back.manifest()["scenarios"] == 4
+
+
+def test_sub_batches_give_the_same_results(fused):
+    """max_batch 2: the four scenarios run as two sub-batches through one program; every
+    table equals the single batch's, bit for bit."""
+    from enginesim.driver import _fused_chunk
+    res = es.simulate("x62df", mixed(), windows=[WIN], max_batch=2)
+    size = _fused_chunk._cache_size()
+    assert res.manifest()["max_batch"] == 2
+    for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
+        pd.testing.assert_frame_equal(getattr(res, name)(), getattr(fused, name)())
+    es.simulate("x62df", mixed(), windows=[WIN], max_batch=2)
+    assert _fused_chunk._cache_size() == size

@@ -131,9 +131,10 @@ def _status(controller, ctrl) -> dict:
     return dict(controller.status(ctrl)) if hasattr(controller, "status") else {}
 
 
-def _record(params, state, cmd, status, relief, failed):
-    return {**jax.vmap(lambda s: plant_frame(params, s))(state), **command_frame(cmd),
-            **{f"ecs_{k}" if k in ("mode",) else k: v for k, v in status.items()},
+def _sample(frame, cmd, status, relief, failed):
+    """One record of the batch (JAX or NumPy arrays): the plant frame, the commands just
+    issued, the controller's status (its mode as `ecs_mode`), relief and failure flags."""
+    return {**frame, **command_frame(cmd), **{f"ecs_{k}" if k == "mode" else k: v for k, v in status.items()},
             "relief_open": relief, "failed": failed}
 
 
@@ -149,7 +150,8 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
     def record(carry, _):
         carry, relief = lax.scan(ecs_period, carry, None, length=per_record)
         (state, hl, _, _), ctrl, cmd = carry
-        return carry, _record(params, state, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
+        frame = jax.vmap(lambda s: plant_frame(params, s))(state)
+        return carry, _sample(frame, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
 
     return lax.scan(record, carry, None, length=n_records)
 
@@ -330,14 +332,14 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
             bar(min(done, n_total))
         plant_carry = carry[0]
     else:
-        plant_carry = _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start,
+        plant_carry = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,
                                  plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take)
     state, hl, bufs, _ = plant_carry
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
     return cycles.rows(), failures, [np.asarray(buf)[:n_real] for buf in bufs]
 
 
-def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
+def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
                per_record, n_ecs, layout, bar, n_chunk, cycles, take):
     """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
     template_np = jax.tree.map(np.asarray, template_b)
@@ -366,9 +368,7 @@ def _host_loop(params, spec, controller, ctrl, scen, table, template_b, load, wi
         relief_acc |= out["relief_open"]
         if (k + 1) % per_record == 0:
             status = jax.tree.map(np.asarray, _status(controller, ctrl))
-            samples.append({**out["frame"], **command_frame(cmd),
-                            **{f"ecs_{k2}" if k2 == "mode" else k2: v for k2, v in status.items()},
-                            "relief_open": relief_acc, "failed": out["failed"]})
+            samples.append(_sample(out["frame"], cmd, status, relief_acc, out["failed"]))
             relief_acc = np.zeros((b, 2), bool)
             bar(done + len(samples))
             if len(samples) == n_chunk or done + len(samples) == n_total:

@@ -90,7 +90,6 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, loc
             lift0, gav0) -> Actuation:
     """The HIL I/O boundary: commands and faults become actuator states. local0 (C,) local
     crank angle at the start of the step, dphi its advance (rad)."""
-    n_act = params.n_act
     dead_ccm, _ = faults.active(t, flt.CCM_DROPOUT)
     alive_ccm = ~dead_ccm
     stuck, stuck_v = faults.active(t, flt.ACT_STUCK)

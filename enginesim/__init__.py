@@ -15,11 +15,11 @@ from .catalog import list_engines, load_engine  # noqa: E402
 from .driver import simulate  # noqa: E402
 from .records import Window  # noqa: E402
 from .results import Results, StoredResults, open_results  # noqa: E402
-from .scenario import (Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,  # noqa: E402
+from .scenario import (BatchShape, Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,  # noqa: E402
                        make_batch)
 from .spec import EngineFileError, EngineSpec, parse_engine  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
-           "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "make_batch",
+           "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "BatchShape", "make_batch",
            "faults", "simulate", "Results", "StoredResults", "open_results", "Window", "__version__"]

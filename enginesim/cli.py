@@ -1,4 +1,5 @@
-"""The `enginesim` command line. Exit codes (DESIGN.md): 0 ok, 2 bad input or usage."""
+"""The `enginesim` command line. Exit codes (DESIGN.md): 0 all requirements pass, 1 some
+fail, 2 bad input or usage (one line, no traceback), 3 a simulation error."""
 from __future__ import annotations
 
 import argparse
@@ -37,6 +38,60 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _devices(text):
+    if text == "all":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of devices or 'all', got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 device, got {n}")
+    return n
+
+
+def _finish(outcome) -> int:
+    from .summary import requirement_table
+    s = outcome.scenarios.status.value_counts().to_dict()
+    print(requirement_table(outcome.verdicts))
+    print(f"scenarios {len(outcome.scenarios)}: ok {s.get('ok', 0)}, failed {s.get('failed', 0)}, "
+          f"error {s.get('error', 0)}; results in {outcome.path}; exit {outcome.code}")
+    return outcome.code
+
+
+def _cmd_run(args) -> int:
+    from .runner import parse_shard, run_campaign
+    shard = parse_shard(args.shard) if args.shard else None
+    outcome = run_campaign(args.campaign, args.out, shard=shard, resume=args.resume, mode=args.mode,
+                           devices=args.devices, only=tuple(args.only or ()), batch=args.batch,
+                           progress=not args.quiet)
+    return _finish(outcome)
+
+
+def _cmd_judge(args) -> int:
+    from .campaign import load_campaign
+    from .runner import judge_dir
+    return _finish(judge_dir(args.dir, load_campaign(args.campaign) if args.campaign else None))
+
+
+def _cmd_merge(args) -> int:
+    from .runner import merge
+    return _finish(merge(args.out, args.shards))
+
+
+def _cmd_show(args) -> int:
+    from .summary import show
+    print(show(args.dir, n_worst=args.worst))
+    return 0
+
+
+def _cmd_diff(args) -> int:
+    from .summary import diff
+    d = diff(args.old, args.new, tol=args.tol, abs_tol=args.abs_tol)
+    print(d.report())
+    return 1 if d.regressed else 0
+
+
 def main(argv=None) -> int:
     p = _Parser(prog="enginesim", description="Batch simulator of two-stroke marine engines.")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -51,12 +106,47 @@ def main(argv=None) -> int:
                    help="diesel, or gas with pilot fuel (dual-fuel engines)")
     d.add_argument("--batch", type=int, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)
+
+    r = sub.add_parser("run", help="run a campaign file into a results directory")
+    r.add_argument("campaign", help="campaign TOML file")
+    r.add_argument("--out", required=True, help="results directory (new, or the interrupted one with --resume)")
+    r.add_argument("--shard", help="run the K-th of N deterministic slices, e.g. 2/4")
+    r.add_argument("--resume", action="store_true", help="finish an interrupted run: only the missing scenarios")
+    r.add_argument("--mode", choices=["fused", "host"], help="override the campaign's mode")
+    r.add_argument("--devices", type=_devices, default=None, help="number of local devices, or all (default)")
+    r.add_argument("--only", action="append", metavar="PATTERN",
+                   help="run only scenarios whose name matches (fnmatch; repeatable): replays one scenario")
+    r.add_argument("--batch", type=int, default=128, help="most scenarios simulated at once (default 128)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(fn=_cmd_run)
+    j = sub.add_parser("judge", help="re-judge a results directory (edited requirements, no re-simulation)")
+    j.add_argument("dir")
+    j.add_argument("--campaign", help="campaign file whose requirements to use (default: DIR/campaign.toml)")
+    j.set_defaults(fn=_cmd_judge)
+    m = sub.add_parser("merge", help="join shard directories of one campaign into one")
+    m.add_argument("out", help="new results directory")
+    m.add_argument("shards", nargs="+", help="shard results directories")
+    m.set_defaults(fn=_cmd_merge)
+    sh = sub.add_parser("show", help="summary, pass/fail counts per requirement, worst margins")
+    sh.add_argument("dir")
+    sh.add_argument("--worst", type=int, default=10, help="how many worst margins (default 10)")
+    sh.set_defaults(fn=_cmd_show)
+    df = sub.add_parser("diff", help="compare two runs: verdict flips, eroded margins, new errors, wall time")
+    df.add_argument("old")
+    df.add_argument("new")
+    df.add_argument("--tol", type=float, default=0.25,
+                    help="flag a passing margin that shrank by more than this fraction (default 0.25)")
+    df.add_argument("--abs-tol", type=float, default=0.0, help="... and by more than this, in its unit")
+    df.set_defaults(fn=_cmd_diff)
     args = p.parse_args(argv)
     from .devices import enable_compilation_cache
     enable_compilation_cache()
+    from .campaign import CampaignError
+    from .runner import RunError
+    from .scenario import ScenarioError
     try:
         return args.fn(args)
-    except EngineFileError as e:
+    except (EngineFileError, CampaignError, RunError, ScenarioError) as e:
         print(f"enginesim: {e}", file=sys.stderr)
         return 2
 

@@ -32,8 +32,8 @@ from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
 from .plant.params import BAR
 from .records import Window, command_frame, controller_inputs, plant_frame, resolved_frame
-from .results import Failure, RecordSink, Results
-from .scenario import ScenarioError, make_batch
+from .results import RAILS, Failure, RecordSink, Results, column_names, timeseries_columns
+from .scenario import BatchShape, ScenarioError, make_batch
 from .spec import EngineSpec
 
 MODES = ("fused", "host")
@@ -188,10 +188,37 @@ def _window_starts(windows, names, b, dt_s):
     return tuple(starts)
 
 
+def signal_names(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None) -> list[str]:
+    """The columns a run of `engine` records: timeseries signals (as `Results.timeseries`)
+    then the per-cycle ones (`Results.cycles`); found from shapes, nothing is run."""
+    spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
+    params = plant.make_params(spec, dt_s=dt_s)
+    controller = controller or ReferenceECS(spec, params, ecs_period_s)
+    state = jax.eval_shape(lambda: plant.init_state(params))
+    frame = jax.eval_shape(lambda s: plant_frame(params, s), state)
+    status = jax.eval_shape(lambda: _status(controller, controller.init(spec, 1)))
+    cmd = command_frame(plant.nominal_inputs(spec))
+    shapes = {k: v.shape for k, v in frame.items()} | {k: np.shape(v) for k, v in cmd.items()}
+    shapes |= {(f"ecs_{k}" if k == "mode" else k): v.shape[1:] for k, v in status.items()}
+    cycles = [c for k in ("pmax_bar", "pmax_deg", "imep_bar") for c in column_names(k, spec.n_cyl)]
+    return timeseries_columns(shapes) + cycles
+
+
+def event_codes(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None) -> list[str]:
+    """The event codes a run can have: fault kinds (source scenario), `command` (rcs), the
+    controller's alarms and `mode` (ecs), relief valves (plant), `scenario_failed` (driver)."""
+    from .faults import FAULT_TYPES
+    spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
+    if controller is None:
+        controller = ReferenceECS(spec, plant.make_params(spec, dt_s=dt_s), ecs_period_s)
+    return ([t.__name__ for t in FAULT_TYPES] + ["command", "mode", *getattr(controller, "alarm_names", ())]
+            + [f"relief_valve_{r}_rail" for r in RAILS] + ["scenario_failed"])
+
+
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
              record_hz: float = 100.0, mode: str = "fused", devices=None, progress=None,
              dtype="float32", chunk_s: float = 10.0, windows=(), out=None,
-             max_batch: int | None = None) -> Results:
+             max_batch: int | None = None, shape: BatchShape | None = None, out_part: str = "part") -> Results:
     """Run scenarios against a controller (default: the reference ECS).
 
     mode "fused" traces `controller.step` into the plant scan (pure JAX); "host" calls it
@@ -202,7 +229,9 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     chunk by chunk (memory then stays flat with the horizon); `Results.write(out)` adds the
     other tables and the manifest. `max_batch`: the most scenarios run at once (default:
     what fits in a quarter of the memory); larger batches run as equal sub-batches through
-    one compiled program, with the same results."""
+    one compiled program, with the same results. `shape`: an `es.BatchShape` to pad to
+    (rows per sub-batch, fault slots, ...), so that batches of different sizes share one
+    compiled program. `out_part`: the name prefix of the streamed timeseries parts."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     if mode not in MODES:
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -218,7 +247,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     except ValueError as e:
         raise ScenarioError(str(e)) from None
     params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
-    batch = make_batch(spec, params, scenarios)
+    batch = make_batch(spec, params, scenarios, shape=shape)
+    shape = BatchShape(rows=(shape or BatchShape()).rows, fault_slots=batch.scen.faults.kind.shape[1],
+                       command_rows=batch.commands.t_s.shape[1], fault_windows=next(iter(batch.scen.table.on.values())).shape[1],
+                       bus_windows=batch.bus_loss.shape[1])
     windows = tuple(windows)
     for w in windows:
         if not isinstance(w, Window):
@@ -233,7 +265,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
         raise ScenarioError(f"max_batch: expected a positive integer, got {max_batch!r}")
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
-                      getattr(controller, "mode_names", {}), out=out)
+                      getattr(controller, "mode_names", {}), out=out, part=out_part)
     cycles, failures, crank = [], {}, []
     bar = _progress(progress, n_total * -(-len(batch.names) // max_batch))
     t_start = time.perf_counter()
@@ -242,10 +274,14 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     # rounds differently from the vector code of larger batches; from two up a scenario's
     # results do not depend on its batch, bit for bit, so a replay alone reproduces it
     rows = max(-(-min(len(batch.names), max_batch) // len(devs)), 2) * len(devs)
+    if shape.rows is not None:
+        if shape.rows < min(len(batch.names), max_batch):
+            raise ScenarioError(f"shape.rows: {shape.rows} rows hold fewer than the "
+                                f"{min(len(batch.names), max_batch)} scenarios of a batch")
+        rows = max(rows, -(-shape.rows // len(devs)) * len(devs))
     for k, first in enumerate(range(0, len(batch.names), max_batch)):
         group = batch if max_batch >= len(batch.names) else make_batch(
-            spec, params, batch.scenarios[first:first + max_batch], n_slots=batch.scen.faults.kind.shape[1],
-            n_commands=batch.commands.t_s.shape[1])
+            spec, params, batch.scenarios[first:first + max_batch], shape=shape)
         c, f, w = _run_group(spec, params, group, controller, devs, rows, windows, sink, first, mode, dtype, dt_s,
                              n_ecs, per_record, n_total, n_chunk, lambda n, k=k: bar(k * n_total + n))
         cycles += c

@@ -111,6 +111,20 @@ def _versions() -> dict:
             "pyarrow": pa.__version__}
 
 
+def column_names(name: str, width: int | None) -> list[str]:
+    """A record's timeseries columns: `name`, or `name_<i>` (1-based) per cylinder/pump."""
+    return [name] if width is None else [f"{name}_{j + 1}" for j in range(width)]
+
+
+def timeseries_columns(shapes: dict) -> list[str]:
+    """The timeseries columns of per-scenario record shapes {name: shape}, in table order."""
+    out = []
+    for k in signal_order(shapes):
+        if k not in _NOT_SIGNALS:
+            out += column_names(k, shapes[k][0] if len(shapes[k]) else None)
+    return out
+
+
 class RecordSink:
     """Takes a run's records chunk by chunk, so memory does not grow with the horizon: the
     timeseries rows of each chunk are kept as one frame, or, with `out`, written at once as
@@ -118,17 +132,18 @@ class RecordSink:
     flags become event rows at their edges, carried across chunks. Rows after a scenario's
     duration or its failure are not kept."""
 
-    def __init__(self, names, duration_s, alarm_names=(), mode_names=None, out=None):
+    def __init__(self, names, duration_s, alarm_names=(), mode_names=None, out=None, part="part"):
         self.names, self.duration_s = tuple(names), np.asarray(duration_s, float)
         self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
         self.out = Path(out) if out is not None else None
+        self.part = part
         self.frames, self.event_rows, self.parts = [], [], 0
         n = len(self.names)
         self.last_mode = np.full(n, np.iinfo(np.int64).min)
         self.last_alarms, self.last_relief = None, np.zeros((n, len(RAILS)), bool)
         if self.out is not None:
             (self.out / "timeseries").mkdir(parents=True, exist_ok=True)
-            for old in (self.out / "timeseries").glob("part-*.parquet"):
+            for old in (self.out / "timeseries").glob(f"{part}-*.parquet"):
                 old.unlink()
 
     def add(self, t_s, records, offset=0):
@@ -139,18 +154,15 @@ class RecordSink:
         cols = {}
         for k in signal_order(records):
             v = records[k]
-            if k in _NOT_SIGNALS:
-                continue
-            if v.ndim == 2:
-                cols[k] = v
-            else:
-                cols.update({f"{k}_{j + 1}": v[:, :, j] for j in range(v.shape[2])})
+            if k not in _NOT_SIGNALS:
+                names = column_names(k, None if v.ndim == 2 else v.shape[2])
+                cols.update({c: v if v.ndim == 2 else v[:, :, j] for j, c in enumerate(names)})
         rows = np.nonzero(keep)
         frame = pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0] + offset, self.names), "t_s": t_s[rows[1]],
                               **{k: v[rows] for k, v in cols.items()}})
         if self.out is not None:
             _write_parquet(frame.assign(scenario=frame.scenario.astype(str)),
-                           self.out / "timeseries" / f"part-{self.parts:05d}.parquet")
+                           self.out / "timeseries" / f"{self.part}-{self.parts:05d}.parquet")
         else:
             self.frames.append(frame)
         self.parts += 1

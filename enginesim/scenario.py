@@ -8,6 +8,7 @@ program.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -171,10 +172,51 @@ def _padded(n: int, minimum: int = 8, step: int = 8) -> int:
     return max(minimum, -(-n // step) * step)
 
 
-def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slots: int | None = None,
-               n_commands: int | None = None) -> ScenarioBatch:
+@dataclass(frozen=True)
+class BatchShape:
+    """The padded sizes that fix a batch's compiled program: `rows` per (sub-)batch
+    (simulate pads with idle rows), fault slots, command rows, fault windows per kind and
+    target, bus-loss windows. None: the smallest that holds the batch's scenarios. Give the
+    same shape to batches of different scenarios (a campaign's batches) to share one program."""
+    rows: int | None = None
+    fault_slots: int | None = None
+    command_rows: int | None = None
+    fault_windows: int | None = None
+    bus_windows: int | None = None
+
+    def fit(self, spec: EngineSpec, scenarios) -> "BatchShape":
+        """This shape with each unset size the smallest that holds `scenarios`; a set size
+        too small for them raises ScenarioError."""
+        slots = [_slots(spec, s) for s in scenarios]
+        need = {"fault_slots": max(len(x) for x in slots), "command_rows": max(len(s.commands) for s in scenarios),
+                "fault_windows": max(plant.faults.windows_needed(x) for x in slots),
+                "bus_windows": max(len(_bus(s)) for s in scenarios), "rows": len(scenarios)}
+        small = {"fault_slots": _padded(need["fault_slots"]), "command_rows": _padded(need["command_rows"]),
+                 "fault_windows": max(2, need["fault_windows"]), "bus_windows": max(1, need["bus_windows"]),
+                 "rows": None}
+        out = {}
+        for k, v in dataclasses.asdict(self).items():
+            if v is not None and k != "rows" and v < need[k]:
+                worst = max(scenarios, key=lambda s, k=k: {"fault_slots": len(_slots(spec, s)),
+                                                          "command_rows": len(s.commands)}.get(k, 0))
+                label = k.replace("_", " ")
+                raise ScenarioError(f"scenario {worst.name!r}: has more {label} than the batch's {v} {label}")
+            out[k] = small[k] if v is None else v
+        return BatchShape(**out)
+
+
+def _slots(spec, s):
+    return [row for f in s.faults for row in f.slots(spec)]
+
+
+def _bus(s):
+    return [(f.t_on_s, f.t_off_s) for f in s.faults if isinstance(f, flt.BusLoss)]
+
+
+def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape: BatchShape | None = None
+               ) -> ScenarioBatch:
     """Validate and pack. Fault slots and command rows are padded to multiples of 8 (or to
-    the sizes given), so equal-size batches share one compiled program."""
+    the sizes `shape` gives), so equal-size batches share one compiled program."""
     scenarios = tuple(scenarios)
     if not scenarios:
         raise ScenarioError("no scenarios")
@@ -186,17 +228,11 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slot
             raise ScenarioError(f"scenario {s.name!r}: name: duplicate scenario name")
         seen.add(s.name)
         s.validate(spec)
-    slots = [[row for f in s.faults for row in f.slots(spec)] for s in scenarios]
-    n_slots = n_slots or _padded(max(len(x) for x in slots))
-    n_commands = n_commands or _padded(max(len(s.commands) for s in scenarios))
-    for s, x in zip(scenarios, slots):
-        if len(x) > n_slots or len(s.commands) > n_commands:
-            raise ScenarioError(f"scenario {s.name!r}: more faults or commands than the batch's "
-                                f"{n_slots} fault slots / {n_commands} command rows")
-    # windows per (kind, target): 2, or more where a scenario needs them (a new shape)
-    n_windows = max(2, max(plant.faults.windows_needed(x) for x in slots))
+    shape = (shape or BatchShape()).fit(spec, scenarios)
+    n_slots, n_commands = shape.fault_slots, shape.command_rows
+    slots = [_slots(spec, s) for s in scenarios]
     scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots,
-                                              n_windows=n_windows) for s, x in zip(scenarios, slots)])
+                                              n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (building one is ~100 eager ops)
     initial = {}
     for s in scenarios:
@@ -217,10 +253,9 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, n_slot
                     values[k][i, j] = FUEL_MODES.index(v) if k == "fuel_mode" else float(v)
             if cmd.soi_offsets_deg is not None:
                 offsets[i, j] = cmd.soi_offsets_deg
-    buses = [[(f.t_on_s, f.t_off_s) for f in s.faults if isinstance(f, flt.BusLoss)] for s in scenarios]
-    w = _padded(max(len(x) for x in buses), minimum=1, step=1)
-    bus = np.full((b, w, 2), np.inf)
-    for i, x in enumerate(buses):
+    bus = np.full((b, shape.bus_windows, 2), np.inf)
+    for i, s in enumerate(scenarios):
+        x = _bus(s)
         if x:
             bus[i, :len(x)] = x
     dtype = params.dt_s.dtype

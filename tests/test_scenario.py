@@ -103,7 +103,7 @@ def test_batch_rejects_duplicates_and_overflow(x62, params32):
         es.make_batch(x62, params32, [_scenario(), _scenario()])
     many = _scenario(faults=[CCMDropout(ccm=1, t_on_s=float(i)) for i in range(3)])
     with pytest.raises(es.ScenarioError, match="2 fault slots"):
-        es.make_batch(x62, params32, [many], n_slots=2)
+        es.make_batch(x62, params32, [many], shape=es.BatchShape(fault_slots=2))
 
 
 def test_equal_shape_batches_reuse_one_program_and_faults_act(x62, params32):

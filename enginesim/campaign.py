@@ -1,0 +1,455 @@
+"""Campaign files (TOML): `[campaign]` settings, `[[scenario]]` tables (the fields of
+`es.Scenario`, faults as inline tables with a `kind`), `[[sweep]]` tables that expand a
+base scenario over the Cartesian product of listed values or ranges, and `[[requirement]]`
+tables (`enginesim.requirements`).
+
+Parsing is data only (tomllib, then typed conversion; nothing is evaluated). Every problem
+is one `CampaignError` line naming the file, the table and the key."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import math
+import re
+import string
+import tomllib
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import faults as flt
+from .catalog import load_engine
+from .requirements import Requirement, parse_requirement
+from .scenario import Command, Initial, Load, Scenario, ScenarioError
+from .spec import EngineFileError
+
+MODES = ("fused", "host")
+DTYPES = ("float32", "float64")
+FAULT_KINDS = {t.__name__: t for t in flt.FAULT_TYPES} | {"PropellerEmergence": flt.PropellerEmergence}
+_PATH = re.compile(r"^[a-z_][a-z0-9_]*(\[\d+\]|\.[a-z_][a-z0-9_]*)*$")
+_TOKEN = re.compile(r"\[(\d+)\]|\.?([a-z_][a-z0-9_]*)")
+
+
+class CampaignError(ValueError):
+    """A bad campaign file: one line, naming the file, the table and the key."""
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The `[campaign]` table. engine: a bundled name or a path (relative to the campaign
+    file); scenarios may name another engine with their own `engine` key."""
+    name: str
+    engine: str
+    dt_s: float = 1e-3
+    ecs_period_s: float = 0.01
+    record_hz: float = 20.0
+    mode: str = "fused"
+    dtype: str = "float32"
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One scenario of the campaign: its engine (name or resolved path), the scenario, and
+    the table it came from (for messages)."""
+    engine: str
+    scenario: Scenario
+    origin: str
+
+
+@dataclass(frozen=True)
+class Campaign:
+    settings: Settings
+    entries: tuple[Entry, ...]
+    requirements: tuple[Requirement, ...]
+    source: str
+    digest: str
+    text: str = dataclasses.field(default="", repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.settings.name
+
+    @property
+    def scenarios(self) -> tuple[Scenario, ...]:
+        return tuple(e.scenario for e in self.entries)
+
+    def engines(self) -> dict:
+        """engine key -> EngineSpec, in first-use order."""
+        return {k: load_engine(k) for k in dict.fromkeys(e.engine for e in self.entries)}
+
+
+# ------------------------------------------------------------------------------ typed fields
+
+def _coerce(value, hint, key):
+    """A TOML value as the dataclass field type `hint` (float, int, bool, str, optional,
+    tuple); ValueError("key: problem") otherwise."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        errors = []
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, a, key)
+            except ValueError as e:
+                errors.append(str(e))
+        raise ValueError(errors[0])
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{key}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ValueError(f"{key}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ValueError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if hint is typing.Any:
+        return value
+    raise TypeError(f"{key}: unsupported field type {hint!r}")  # pragma: no cover - a schema bug
+
+
+def _build(cls, table, key, *, skip=()):
+    """cls(**table) with every field typed; unknown and missing keys named."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{key}: expected a table, got {table!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in skip}
+    unknown = [k for k in table if k not in fields]
+    if unknown:
+        raise ValueError(f"{key}{'.' if key else ''}{unknown[0]}: unknown key (known: {', '.join(fields)})")
+    for name, f in fields.items():
+        if name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ValueError(f"{key}{'.' if key else ''}{name}: missing")
+    return cls(**{k: _coerce(v, hints[k], f"{key}{'.' if key else ''}{k}") for k, v in table.items()})
+
+
+def _fault(table, key):
+    if not isinstance(table, dict):
+        raise ValueError(f"{key}: expected an inline table with a kind, got {table!r}")
+    kind = table.get("kind")
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"{key}.kind: expected one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+    rest = {k: v for k, v in table.items() if k != "kind"}
+    cls = FAULT_KINDS[kind]
+    if not isinstance(cls, type):   # PropellerEmergence: a function making a LoadStep
+        unknown = [k for k in rest if k not in ("t_on_s", "t_off_s", "scale")]
+        if unknown:
+            raise ValueError(f"{key}.{unknown[0]}: unknown key (known: kind, t_on_s, t_off_s, scale)")
+        for k in ("t_on_s", "t_off_s"):
+            if k not in rest:
+                raise ValueError(f"{key}.{k}: missing")
+        return cls(**{k: _coerce(v, float, f"{key}.{k}") for k, v in rest.items()})
+    hints = typing.get_type_hints(cls)
+    if isinstance(rest.get("index"), list):   # (cylinder, injector) pairs arrive as lists
+        hints = {**hints, "index": tuple[int, ...]}
+    for name in rest:
+        if name not in hints:
+            known = ", ".join(["kind", *(f.name for f in dataclasses.fields(cls))])
+            raise ValueError(f"{key}.{name}: unknown key (known: {known})")
+    missing = [f.name for f in dataclasses.fields(cls)
+               if f.name not in rest and f.default is dataclasses.MISSING]
+    if missing:
+        raise ValueError(f"{key}.{missing[0]}: missing")
+    return cls(**{k: _coerce(v, hints[k], f"{key}.{k}") for k, v in rest.items()})
+
+
+SCENARIO_KEYS = tuple(f.name for f in dataclasses.fields(Scenario)) + ("engine",)
+
+
+def scenario_from_table(table: dict) -> tuple[Scenario, str | None]:
+    """An `es.Scenario` (and its `engine` key, or None) from a `[[scenario]]` table."""
+    if not isinstance(table, dict):
+        raise ValueError(f"expected a table, got {table!r}")
+    unknown = [k for k in table if k not in SCENARIO_KEYS]
+    if unknown:
+        raise ValueError(f"{unknown[0]}: unknown key (known: {', '.join(SCENARIO_KEYS)})")
+    for k in ("name", "duration_s"):
+        if k not in table:
+            raise ValueError(f"{k}: missing")
+    kw = {"name": _coerce(table["name"], str, "name"), "duration_s": _coerce(table["duration_s"], float, "duration_s")}
+    if "initial" in table:
+        kw["initial"] = _build(Initial, table["initial"], "initial")
+    if "load" in table:
+        kw["load"] = _build(Load, table["load"], "load")
+    if "seed" in table:
+        kw["seed"] = _coerce(table["seed"], int, "seed")
+    if "tags" in table:
+        kw["tags"] = _coerce(table["tags"], tuple[str, ...], "tags")
+    for k, make in (("commands", lambda t, key: _build(Command, t, key)), ("faults", _fault)):
+        if k in table:
+            if not isinstance(table[k], list):
+                raise ValueError(f"{k}: expected a list of tables, got {table[k]!r}")
+            kw[k] = tuple(make(t, f"{k}[{i}]") for i, t in enumerate(table[k]))
+    engine = _coerce(table["engine"], str, "engine") if "engine" in table else None
+    return Scenario(**kw), engine
+
+
+# ------------------------------------------------------------------------------ sweeps
+
+def _tokens(path: str):
+    if not _PATH.match(path) or "__" in path:
+        raise ValueError(f"not a field path like initial.crank_deg or faults[0].t_on_s: {path!r}")
+    return [int(i) if i else name for i, name in _TOKEN.findall(path)]
+
+
+def _get(tree, path: str):
+    node = tree
+    for t in _tokens(path):
+        if isinstance(t, int):
+            if not isinstance(node, list) or t >= len(node):
+                raise ValueError(f"{path}: no item {t} in the base scenario")
+        elif not isinstance(node, dict) or t not in node:
+            raise ValueError(f"{path}: no {t!r} in the base scenario")
+        node = node[t]
+    return node
+
+
+def _set(tree, path: str, value) -> None:
+    tokens = _tokens(path)
+    if tokens[0] not in SCENARIO_KEYS or tokens[0] == "name":
+        raise ValueError(f"{path}: not a scenario field that can be swept (fields: {', '.join(SCENARIO_KEYS[1:])})")
+    node = tree
+    for t, nxt in zip(tokens[:-1], tokens[1:]):
+        if isinstance(t, int):
+            if not isinstance(node, list) or t >= len(node):
+                raise ValueError(f"{path}: the base scenario has no item {t} to sweep")
+        elif t not in node:
+            if isinstance(nxt, int):
+                raise ValueError(f"{path}: the base scenario has no {t!r} list to sweep")
+            node[t] = {}
+        node = node[t]
+        if not isinstance(node, (dict, list)):
+            raise ValueError(f"{path}: {t!r} is not a table or list")
+    last = tokens[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise ValueError(f"{path}: the base scenario has no item {last} to sweep")
+    elif not isinstance(node, dict):
+        raise ValueError(f"{path}: not a table")
+    node[last] = value
+
+
+def _values(spec, key) -> list:
+    """A sweep axis: a list of values, or {from, to, step} (inclusive of `to`)."""
+    if isinstance(spec, list):
+        if not spec:
+            raise ValueError(f"{key}: empty list")
+        return list(spec)
+    if isinstance(spec, dict):
+        extra = set(spec) - {"from", "to", "step"}
+        if extra or len(spec) != 3:
+            raise ValueError(f"{key}: a range is {{from, to, step}}, got keys {', '.join(spec)}")
+        lo, hi, step = (_coerce(spec[k], float, f"{key}.{k}") for k in ("from", "to", "step"))
+        if step <= 0 or hi < lo or (hi - lo) / step > 100_000:
+            raise ValueError(f"{key}: need step > 0, to >= from and at most 100000 values")
+        n = int(math.floor((hi - lo) / step + 1e-9)) + 1
+        ints = all(isinstance(spec[k], int) and not isinstance(spec[k], bool) for k in ("from", "to", "step"))
+        return [int(round(lo + i * step)) if ints else round(lo + i * step, 12) for i in range(n)]
+    raise ValueError(f"{key}: expected a list of values or a {{from, to, step}} range, got {spec!r}")
+
+
+def _name(template: str, tree: dict, index: int) -> str:
+    """The template with `{path[:format]}` fields taken from the expanded scenario (no
+    attribute lookup, no code: only field paths), and `{index}` the combination number."""
+    out = []
+    for literal, field, fmt, conv in string.Formatter().parse(template):
+        out.append(literal)
+        if field is None:
+            continue
+        if conv:
+            raise ValueError(f"name: conversions (!{conv}) are not allowed in a template")
+        value = index if field == "index" else _get(tree, field)
+        if not isinstance(value, (int, float, str)):
+            raise ValueError(f"name: {{{field}}} is not a number or string")
+        try:
+            out.append(format(value, fmt or ""))
+        except ValueError as e:
+            raise ValueError(f"name: {{{field}:{fmt}}}: {e}") from None
+    return "".join(out)
+
+
+def expand_sweep(table: dict) -> list[dict]:
+    """The scenario tables of a `[[sweep]]`: the base (every key but `name` and `over`)
+    with each combination of the `over` axes set, in the order the axes are listed (the
+    last varies fastest), named by the `name` template."""
+    if not isinstance(table, dict):
+        raise ValueError(f"expected a table, got {table!r}")
+    if "name" not in table:
+        raise ValueError("name: missing (a template such as start_{initial.crank_deg:03.0f})")
+    template = _coerce(table["name"], str, "name")
+    over = table.get("over")
+    if not isinstance(over, dict) or not over:
+        raise ValueError("over: missing or empty (a table of field path = values or {from, to, step})")
+    base = {k: v for k, v in table.items() if k not in ("name", "over")}
+    axes = [(path, _values(v, f"over.{path}")) for path, v in over.items()]
+    for path, _ in axes:
+        try:
+            _set(_deep_copy(base), path, None)
+        except ValueError as e:
+            raise ValueError(f"over.{e}") from None
+    try:
+        fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
+        for f in fields - {"index"}:
+            _tokens(f)
+    except ValueError as e:
+        raise ValueError(f"name: {e}") from None
+    if not fields & ({p for p, _ in axes} | {"index"}):
+        raise ValueError("name: the template uses none of the swept fields (names would repeat)")
+    out = []
+    for i, combo in enumerate(itertools.product(*(v for _, v in axes))):
+        tree = _deep_copy(base)
+        for (path, _), v in zip(axes, combo):
+            _set(tree, path, v)
+        tree["name"] = _name(template, tree, i)
+        out.append(tree)
+    return out
+
+
+def _deep_copy(x):
+    if isinstance(x, dict):
+        return {k: _deep_copy(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_deep_copy(v) for v in x]
+    return x
+
+
+# ------------------------------------------------------------------------------ the file
+
+def _settings(table) -> Settings:
+    s = _build(Settings, table, "")
+    if s.mode not in MODES:
+        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {s.mode!r}")
+    if s.dtype not in DTYPES:
+        raise ValueError(f"dtype: expected one of {', '.join(DTYPES)}, got {s.dtype!r}")
+    for k in ("dt_s", "ecs_period_s", "record_hz"):
+        v = getattr(s, k)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{k}: must be a positive number, got {v}")
+    if not _SAFE.match(s.name):
+        raise ValueError(f"name: must be letters, digits, '_', '.', '-' (safe as a file name), got {s.name!r}")
+    return s
+
+
+_SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+
+
+def _engine_key(name: str, base: Path | None) -> str:
+    """A bundled engine name as is; a path resolved against the campaign file's folder."""
+    if name.endswith(".toml") or "/" in name:
+        p = Path(name)
+        return str(p if p.is_absolute() or base is None else (base / p).resolve())
+    return name
+
+
+def parse_campaign(text: str, source: str = "<string>", base: Path | None = None) -> Campaign:
+    """Parse and validate a campaign: every scenario against its engine, every requirement
+    against the engines' signals and event codes."""
+    def fail(where, msg):
+        raise CampaignError(f"{source}: {where}: {msg}")
+
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CampaignError(f"{source}: TOML syntax: {e}") from None
+    for k in doc:
+        if k not in ("campaign", "scenario", "sweep", "requirement"):
+            fail(f"[{k}]", "unknown table (known: [campaign], [[scenario]], [[sweep]], [[requirement]])")
+    if not isinstance(doc.get("campaign"), dict):
+        fail("[campaign]", "missing (name, engine, dt_s, ecs_period_s, record_hz, mode)")
+    try:
+        settings = _settings(doc["campaign"])
+    except ValueError as e:
+        fail("[campaign]", e)
+    for k in ("scenario", "sweep", "requirement"):
+        if k in doc and not isinstance(doc[k], list):
+            fail(f"[{k}]", f"must be an array of tables: write [[{k}]]")
+
+    raw = []   # (origin, table)
+    for i, t in enumerate(doc.get("scenario", [])):
+        raw.append((f"[[scenario]] {i + 1}" + (f" {t.get('name')!r}" if isinstance(t, dict) else ""), t))
+    for i, t in enumerate(doc.get("sweep", [])):
+        where = f"[[sweep]] {i + 1}" + (f" {t.get('name')!r}" if isinstance(t, dict) else "")
+        try:
+            raw += [(f"{where} -> {x['name']!r}", x) for x in expand_sweep(t)]
+        except ValueError as e:
+            fail(where, e)
+    if not raw:
+        fail("[[scenario]]", "the campaign has no scenarios (add [[scenario]] or [[sweep]] tables)")
+
+    specs, entries, seen = {}, [], {}
+    for origin, t in raw:
+        try:
+            sc, engine = scenario_from_table(t)
+        except (ValueError, TypeError) as e:
+            fail(origin, e)
+        key = _engine_key(engine or settings.engine, base)
+        if key not in specs:
+            try:
+                specs[key] = load_engine(key)
+            except EngineFileError as e:
+                fail(origin if engine else "[campaign]", f"engine: {e}")
+        try:
+            sc.validate(specs[key])
+        except ScenarioError as e:
+            fail(origin, str(e).split(": ", 1)[1] if str(e).startswith("scenario ") else e)
+        if sc.name in seen:
+            fail(origin, f"name: duplicate scenario name {sc.name!r} (also {seen[sc.name]})")
+        seen[sc.name] = origin
+        entries.append(Entry(engine=key, scenario=sc, origin=origin))
+
+    requirements, names = [], set()
+    signals, events = _names(settings, specs)
+    for i, t in enumerate(doc.get("requirement", [])):
+        where = f"[[requirement]] {i + 1}" + (f" {t.get('name')!r}" if isinstance(t, dict) else "")
+        try:
+            r = parse_requirement(t)
+            r.check_names(signals, events)
+        except ValueError as e:
+            fail(where, e)
+        if r.name in names:
+            fail(where, f"name: duplicate requirement name {r.name!r}")
+        if not any(r.selects(e.scenario.name, e.scenario.tags) for e in entries):
+            fail(where, "scenarios/tags: selects no scenario of the campaign")
+        names.add(r.name)
+        requirements.append(r)
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    return Campaign(settings=settings, entries=tuple(entries), requirements=tuple(requirements), source=source,
+                    digest=digest, text=text)
+
+
+def _names(settings, specs) -> tuple[set, set]:
+    """Signals (timeseries and cycle columns) and event codes the campaign's runs can have."""
+    from .driver import event_codes, signal_names
+    from .requirements import DERIVED_CYCLE_SIGNALS
+    signals, events = set(DERIVED_CYCLE_SIGNALS), set()
+    for spec in specs.values():
+        signals |= set(signal_names(spec, dt_s=settings.dt_s, ecs_period_s=settings.ecs_period_s))
+        events |= set(event_codes(spec, ecs_period_s=settings.ecs_period_s, dt_s=settings.dt_s))
+    return signals, events
+
+
+def load_campaign(path) -> Campaign:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise CampaignError(f"{p}: cannot read: {e}") from None
+    return parse_campaign(text, source=str(p), base=p.parent)

@@ -1,0 +1,63 @@
+"""JUnit XML for CI: one testsuite per scenario (properties: seed, scenario hash, engine,
+faults and a one-line command that replays the scenario alone), one testcase per
+requirement judged on it. failure = requirement violated (margin and time in the
+message), error = the scenario failed numerically or crashed, skipped = the requirement's
+anchor did not occur."""
+from __future__ import annotations
+
+import math
+import shlex
+import socket
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from .results import _write_atomic
+
+
+def replay_command(campaign_file: str, scenario: str) -> str:
+    return (f"enginesim run {shlex.quote(campaign_file)} --only {shlex.quote(scenario)} "
+            f"--out {shlex.quote('replay-' + scenario)}")
+
+
+def _fmt(x) -> str:
+    return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.6g}"
+
+
+def write_junit(path, campaign, scenarios, verdicts, manifest) -> Path:
+    path = Path(path)
+    by = {n: g for n, g in verdicts.groupby("scenario", sort=False)} if len(verdicts) else {}
+    tally = lambda v: {k: int((v.verdict == k).sum()) for k in ("fail", "error", "skipped")}
+    total = tally(verdicts)
+    root = ET.Element("testsuites", name=campaign.name, tests=str(len(verdicts)), failures=str(total["fail"]),
+                      errors=str(total["error"]), skipped=str(total["skipped"]),
+                      time=f"{float(manifest.get('wall_s', 0.0)):.3f}")
+    host = socket.gethostname()
+    stamp = str(manifest.get("started", ""))[:19]
+    src = manifest.get("campaign_file", campaign.source)
+    for row in scenarios.itertuples(index=False):
+        v = by.get(row.scenario, verdicts.iloc[0:0])
+        t = tally(v)
+        suite = ET.SubElement(root, "testsuite", name=row.scenario, tests=str(len(v)), failures=str(t["fail"]),
+                              errors=str(t["error"]), skipped=str(t["skipped"]),
+                              time=f"{float(getattr(row, 'wall_s', 0.0)):.3f}", hostname=host,
+                              **({"timestamp": stamp} if stamp else {}))
+        props = ET.SubElement(suite, "properties")
+        for name, value in (("seed", row.seed), ("scenario_hash", getattr(row, "scenario_hash", "")),
+                            ("engine", getattr(row, "engine", "")), ("status", row.status),
+                            ("faults", getattr(row, "faults", "")), ("replay", replay_command(src, row.scenario))):
+            ET.SubElement(props, "property", name=name, value=str(value))
+        for r in v.itertuples(index=False):
+            case = ET.SubElement(suite, "testcase", name=r.requirement, classname=f"{campaign.name}.{row.scenario}",
+                                 time="0")
+            if r.verdict == "fail":
+                el = ET.SubElement(case, "failure", type=r.kind,
+                                   message=f"margin {_fmt(r.margin)} {r.unit} at t = {_fmt(r.t_s)} s")
+                el.text = r.message
+            elif r.verdict == "error":
+                el = ET.SubElement(case, "error", type="simulation", message=r.message)
+                el.text = r.message
+            elif r.verdict == "skipped":
+                ET.SubElement(case, "skipped", message=r.message)
+    ET.indent(root)
+    _write_atomic(path, ET.tostring(root, encoding="utf-8", xml_declaration=True))
+    return path

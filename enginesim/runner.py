@@ -1,0 +1,401 @@
+"""Running a campaign into a results directory, resuming it, sharding it, merging shards
+and re-judging it (`enginesim run`, `judge`, `merge`).
+
+The campaign's scenarios (or the K-th of N shards of them) run in batches of one engine,
+sorted by duration so a batch's scenarios end together. Each batch is written on its own,
+atomically: its timeseries parts under `timeseries/part-<batch>-*.parquet` and its tables
+under `batches/<batch>/`, `done.json` last. The batch name is a hash of its content, so a
+re-run replaces, never duplicates. `--resume` keeps the finished batches, drops what a
+killed batch left and runs only the missing scenarios; since a scenario's results do not
+depend on its batch (bit for bit), a resumed run equals an uninterrupted one. The top-level
+tables, `verdicts.parquet`, `junit.xml` and `manifest.json` (last) are written once every
+batch is done.
+"""
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import json
+import math
+import shutil
+import time
+import traceback
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campaign
+from .catalog import load_engine
+from .requirements import judge
+from .results import _git_revision, _versions, _write_atomic, _write_parquet
+from .scenario import BatchShape
+
+TABLES = ("scenarios", "cycles", "events", "crank")
+DEFAULT_BATCH = 128
+
+
+class RunError(ValueError):
+    """Bad usage of a results directory (exit 2): one line."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a run, judge or merge ended with: the directory and its exit code (DESIGN.md:
+    0 all requirements pass, 1 some fail, 3 a simulation error)."""
+    path: Path
+    code: int
+    scenarios: pd.DataFrame
+    verdicts: pd.DataFrame
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise RunError(f"--shard: expected K/N such as 2/4, got {text!r}") from None
+    if not 1 <= k <= n:
+        raise RunError(f"--shard: need 1 <= K <= N, got {text!r}")
+    return k, n
+
+
+def shard_entries(entries, shard) -> list[Entry]:
+    """The K-th of N slices, deterministic: every N-th scenario in campaign order."""
+    if shard is None:
+        return list(entries)
+    k, n = shard
+    return [e for i, e in enumerate(entries) if i % n == k - 1]
+
+
+def scenario_hash(entry: Entry, spec) -> str:
+    """A scenario's identity: its full definition and its engine file."""
+    return hashlib.sha256(f"{spec.digest()}|{entry.scenario!r}".encode()).hexdigest()[:16]
+
+
+def _batches(entries, size):
+    """Per engine, sorted by duration (stable), cut into equal batches of at most `size`."""
+    out = []
+    for engine in dict.fromkeys(e.engine for e in entries):
+        group = sorted((e for e in entries if e.engine == engine), key=lambda e: e.scenario.duration_s)
+        n = -(-len(group) // size)
+        per = -(-len(group) // n)
+        out += [group[i:i + per] for i in range(0, len(group), per)]
+    return out
+
+
+def _batch_key(campaign, batch, specs) -> str:
+    h = hashlib.sha256(campaign.digest.encode())
+    for e in batch:
+        h.update(scenario_hash(e, specs[e.engine]).encode())
+    return h.hexdigest()[:16]
+
+
+def _fault_spec(sc) -> str:
+    return json.dumps([{"kind": type(f).__name__, **{k: (None if isinstance(v, float) and math.isinf(v) else v)
+                                                       for k, v in vars(f).items()}} for f in sc.faults])
+
+
+class _Progress:
+    """A bar over simulated scenario-seconds: scenarios done, simulated s per s, time left."""
+
+    def __init__(self, total_s, n, enabled):
+        self.bar = None
+        if enabled:
+            from tqdm.auto import tqdm
+            self.bar = tqdm(total=round(total_s, 1), unit="sim-s", unit_scale=True, dynamic_ncols=True,
+                            bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s [{elapsed}<{remaining}, "
+                                       "{rate_fmt}{postfix}]")
+        self.n, self.done, self.base, self.last = n, 0, 0.0, 0.0
+
+    def batch(self, sim_s):
+        def update(frac):
+            if self.bar is not None:
+                self.bar.update(self.base + frac * sim_s - self.last)
+                self.last = self.base + frac * sim_s
+        return update
+
+    def finished(self, n, sim_s):
+        self.done += n
+        self.base += sim_s
+        if self.bar is not None:
+            self.bar.update(self.base - self.last)
+            self.last = self.base
+            self.bar.set_postfix_str(f"scenarios {self.done}/{self.n}")
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=False, mode=None, devices=None,
+                 only=(), batch=DEFAULT_BATCH, progress=False, on_batch=None) -> Outcome:
+    """Run (the selected part of) a campaign into `out`. `on_batch(key)` is called after
+    each batch is written (tests use it to interrupt a run)."""
+    if not isinstance(campaign, Campaign):
+        campaign = load_campaign(campaign)
+    out = Path(out)
+    settings = campaign.settings
+    mode = mode or settings.mode
+    entries = shard_entries(campaign.entries, shard)
+    if only:
+        entries = [e for e in entries if any(fnmatch.fnmatchcase(e.scenario.name, p) for p in only)]
+        if not entries:
+            raise RunError(f"--only: {', '.join(only)} selects no scenario of {campaign.source}")
+    if not isinstance(batch, int) or batch < 1:
+        raise RunError(f"--batch: expected a positive integer, got {batch!r}")
+    specs = {k: load_engine(k) for k in dict.fromkeys(e.engine for e in entries)}
+    run_info = {"campaign": campaign.name, "campaign_hash": campaign.digest, "shard": list(shard) if shard else None,
+                "only": list(only), "mode": mode}
+    _prepare(out, run_info, resume, campaign)
+    done = _done_batches(out)
+    finished = {n for d in done.values() for n in d["scenarios"]}
+    todo = [e for e in entries if e.scenario.name not in finished]
+    # one compiled program per engine: every batch padded to the same shape
+    groups = _batches(todo, batch)
+    shapes = {}
+    for k, spec in specs.items():
+        rows = max((len(g) for g in groups if g[0].engine == k), default=1)
+        shapes[k] = BatchShape(rows=rows).fit(spec, [e.scenario for e in entries if e.engine == k])
+    bar = _Progress(sum(e.scenario.duration_s for e in todo), len(todo), progress)
+    started = datetime.now(timezone.utc).isoformat()
+    try:
+        for group in groups:
+            key = _batch_key(campaign, group, specs)
+            _run_batch(campaign, out, key, group, specs[group[0].engine], shapes[group[0].engine], mode, devices,
+                       bar.batch(sum(e.scenario.duration_s for e in group)))
+            bar.finished(len(group), sum(e.scenario.duration_s for e in group))
+            if on_batch is not None:
+                on_batch(key)
+    finally:
+        bar.close()
+    return finalize(out, campaign, entries, run_info | {"started": started})
+
+
+def _prepare(out: Path, run_info, resume, campaign):
+    """A new directory, or (resume) one of the same campaign and shard; stale parts of a
+    killed batch removed."""
+    marker = out / "run.json"
+    if resume:
+        if not marker.is_file():
+            raise RunError(f"{out}: nothing to resume (no run.json); run without --resume")
+        old = json.loads(marker.read_text())
+        for k in ("campaign_hash", "shard", "only"):
+            if old.get(k) != run_info[k]:
+                raise RunError(f"{out}: --resume: {k} differs from the interrupted run's "
+                               f"({old.get(k)!r} there, {run_info[k]!r} now)")
+    elif out.exists() and any(out.iterdir()):
+        raise RunError(f"{out}: not empty; pass --resume to finish an interrupted run, or choose a new directory")
+    (out / "timeseries").mkdir(parents=True, exist_ok=True)
+    (out / "batches").mkdir(exist_ok=True)
+    _write_atomic(marker, json.dumps(run_info, indent=2).encode())
+    _write_atomic(out / "campaign.toml", campaign.text.encode())
+    (out / "manifest.json").unlink(missing_ok=True)
+    done = _done_batches(out)
+    for d in (out / "batches").iterdir():
+        if d.name not in done:
+            shutil.rmtree(d)
+    for p in (out / "timeseries").glob("*.parquet"):
+        if p.name.split("-")[1] not in done:
+            p.unlink()
+
+
+def _done_batches(out: Path) -> dict:
+    done = {}
+    for f in sorted((out / "batches").glob("*/done.json")):
+        done[f.parent.name] = json.loads(f.read_text())
+    return done
+
+
+def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
+    from .driver import simulate
+    s = campaign.settings
+    scenarios = [e.scenario for e in group]
+    kw = dict(dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, record_hz=s.record_hz, mode=mode, devices=devices,
+              dtype=s.dtype, shape=shape)
+    d = out / "batches" / key
+    d.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        res = simulate(spec, scenarios, out=out, out_part=f"part-{key}", progress=progress, **kw)
+        tables = {name: res._table(name) for name in TABLES}
+        errors = {}
+    except Exception:   # a crash is reported per scenario; one at a time finds the culprits
+        tables, errors = _one_by_one(spec, scenarios, out, key, kw)
+    wall = time.perf_counter() - t0
+    sc = tables["scenarios"]
+    by_name = {e.scenario.name: e for e in group}
+    sc["engine"] = [spec.name for _ in range(len(sc))]
+    sc["engine_hash"] = spec.digest()
+    sc["scenario_hash"] = [scenario_hash(by_name[n], spec) for n in sc.scenario]
+    sc["faults"] = [_fault_spec(by_name[n].scenario) for n in sc.scenario]
+    sc["batch"] = key
+    sc["batch_size"] = len(group)
+    sc["wall_s"] = wall
+    for name, err in errors.items():
+        sc.loc[sc.scenario == name, ["status", "failed_detail"]] = ["error", err]
+    for name in TABLES:
+        _write_parquet(sc if name == "scenarios" else tables[name], d / f"{name}.parquet")
+    _write_atomic(d / "done.json", json.dumps({"scenarios": [e.scenario.name for e in group], "wall_s": wall,
+                                               "engine": spec.name}).encode())
+
+
+def _one_by_one(spec, scenarios, out, key, kw):
+    from .driver import simulate
+    parts, errors = {n: [] for n in TABLES}, {}
+    for i, sc in enumerate(scenarios):
+        try:
+            res = simulate(spec, [sc], out=out, out_part=f"part-{key}-{i:04d}", **kw)
+            for n in TABLES:
+                parts[n].append(res._table(n))
+        except Exception as e:   # noqa: BLE001 - reported as the scenario's error
+            last = traceback.format_exception_only(e)[-1].strip()
+            errors[sc.name] = last
+            row = {"scenario": sc.name, "duration_s": sc.duration_s, "crank_deg": sc.initial.crank_deg,
+                   "speed_rpm": sc.initial.speed_rpm, "seed": sc.seed, "n_faults": len(sc.faults),
+                   "tags": ",".join(sc.tags), "status": "error", "failed_t_s": 0.0, "failed_stage": "crash",
+                   "failed_detail": last}
+            parts["scenarios"].append(pd.DataFrame([row]))
+    tables = {n: pd.concat(v, ignore_index=True) if v else pd.DataFrame() for n, v in parts.items()}
+    return tables, errors
+
+
+# ------------------------------------------------------------------------------ finishing
+
+def _concat(frames, order, column="scenario"):
+    frames = [f for f in frames if len(f)]
+    if not frames:
+        return pd.DataFrame()
+    df = pd.concat(frames, ignore_index=True)
+    rank = {n: i for i, n in enumerate(order)}
+    return (df.assign(_o=df[column].map(rank)).sort_values(["_o"] + (["t_s"] if "t_s" in df else []), kind="stable")
+            .drop(columns="_o").reset_index(drop=True))
+
+
+def finalize(out: Path, campaign: Campaign, entries, run_info) -> Outcome:
+    """Join the batches into the top-level tables, judge, write JUnit and the manifest."""
+    done = _done_batches(out)
+    names = [e.scenario.name for e in entries]
+    have = {n for d in done.values() for n in d["scenarios"]}
+    missing = [n for n in names if n not in have]
+    if missing:
+        raise RunError(f"{out}: {len(missing)} scenarios not run ({missing[0]}, ...); use --resume")
+    for name in TABLES:
+        frames = [pd.read_parquet(out / "batches" / k / f"{name}.parquet") for k in done]
+        _write_parquet(_concat(frames, names), out / f"{name}.parquet")
+    manifest = _manifest(campaign, entries, run_info, done)
+    return judge_dir(out, campaign, manifest=manifest)
+
+
+def _manifest(campaign, entries, run_info, done) -> dict:
+    s = campaign.settings
+    specs = {k: load_engine(k) for k in dict.fromkeys(e.engine for e in entries)}
+    return {"complete": True, "campaign": campaign.name, "campaign_file": campaign.source,
+            "campaign_hash": campaign.digest, "engines": {v.name: v.digest() for v in specs.values()},
+            "engine_hash": next(iter(specs.values())).digest(), "versions": _versions(),
+            "git_revision": _git_revision(), "dt_s": s.dt_s, "ecs_period_s": s.ecs_period_s,
+            "record_hz": s.record_hz, "dtype": s.dtype, **run_info,
+            "ended": datetime.now(timezone.utc).isoformat(),
+            "seeds": {e.scenario.name: e.scenario.seed for e in entries}, "scenarios": len(entries),
+            "batches": {k: {"scenarios": len(v["scenarios"]), "wall_s": v["wall_s"]} for k, v in done.items()},
+            "wall_s": sum(v["wall_s"] for v in done.values())}
+
+
+def judge_dir(out, campaign: Campaign | None = None, *, manifest=None) -> Outcome:
+    """Judge a results directory against the campaign's requirements (by default the
+    campaign.toml stored in it) and write verdicts.parquet, junit.xml, manifest.json."""
+    from .junit import write_junit
+    from .results import _read_timeseries
+    out = Path(out)
+    if manifest is None:
+        m = out / "manifest.json"
+        if not m.is_file():
+            raise RunError(f"{out}: not a complete results directory (no manifest.json)")
+        manifest = json.loads(m.read_text())
+    if campaign is None:
+        src = out / "campaign.toml"
+        if not src.is_file():
+            raise RunError(f"{out}: no campaign.toml; pass --campaign FILE")
+        campaign = parse_campaign(src.read_text(), source=str(src), base=Path(manifest.get("campaign_file", src)).parent)
+    scenarios = pd.read_parquet(out / "scenarios.parquet")
+    ts = _read_timeseries(out / "timeseries", list(scenarios.scenario)) if any((out / "timeseries").glob("*.parquet")) \
+        else pd.DataFrame(columns=["scenario", "t_s"])
+    verdicts = judge(campaign.requirements, scenarios, ts, pd.read_parquet(out / "cycles.parquet"),
+                     pd.read_parquet(out / "events.parquet"))
+    _write_parquet(verdicts, out / "verdicts.parquet")
+    write_junit(out / "junit.xml", campaign, scenarios, verdicts, manifest)
+    code = exit_code(scenarios, verdicts)
+    counts = verdicts.verdict.value_counts().to_dict() if len(verdicts) else {}
+    manifest = {**manifest, "requirements": [r.name for r in campaign.requirements],
+                "verdicts": {k: int(v) for k, v in counts.items()},
+                "status": {k: int(v) for k, v in scenarios.status.value_counts().items()}, "exit_code": code}
+    _write_atomic(out / "manifest.json", json.dumps(manifest, indent=2, default=str).encode())
+    return Outcome(path=out, code=code, scenarios=scenarios, verdicts=verdicts)
+
+
+def exit_code(scenarios, verdicts) -> int:
+    if (scenarios.status != "ok").any():
+        return 3
+    if len(verdicts) and (verdicts.verdict == "fail").any():
+        return 1
+    return 0
+
+
+def merge(out, shards) -> Outcome:
+    """Join shard directories of one campaign into `out` (which must not exist or be empty)."""
+    out = Path(out)
+    manifests = []
+    for d in map(Path, shards):
+        m = d / "manifest.json"
+        if not m.is_file():
+            raise RunError(f"{d}: not a complete results directory (no manifest.json)")
+        manifests.append(json.loads(m.read_text()))
+    hashes = {m["campaign_hash"] for m in manifests}
+    if len(hashes) != 1:
+        raise RunError(f"merge: the shards come from different campaign files ({len(hashes)} hashes)")
+    shard_ids = [tuple(m["shard"]) if m.get("shard") else None for m in manifests]
+    if None in shard_ids or len(set(shard_ids)) != len(shard_ids) or {n for _, n in shard_ids} != {shard_ids[0][1]}:
+        raise RunError(f"merge: expected distinct shards K/N of one N, got {shard_ids}")
+    if out.exists() and any(out.iterdir()):
+        raise RunError(f"{out}: not empty; merge into a new directory")
+    src = Path(shards[0]) / "campaign.toml"
+    campaign = parse_campaign(src.read_text(), source=manifests[0]["campaign_file"],
+                              base=Path(manifests[0]["campaign_file"]).parent)
+    n = shard_ids[0][1]
+    present = {k for k, _ in shard_ids}
+    entries = [e for i, e in enumerate(campaign.entries) if (i % n) + 1 in present]
+    (out / "timeseries").mkdir(parents=True)
+    (out / "batches").mkdir()
+    for d in map(Path, shards):
+        for b in (d / "batches").iterdir():
+            if (b / "done.json").is_file():
+                shutil.copytree(b, out / "batches" / b.name, dirs_exist_ok=True)
+        for p in (d / "timeseries").glob("*.parquet"):
+            shutil.copy2(p, out / "timeseries" / p.name)
+    shutil.copy2(src, out / "campaign.toml")
+    info = {"campaign": campaign.name, "campaign_hash": campaign.digest, "shard": None, "only": [],
+            "mode": manifests[0].get("mode"), "merged_from": [str(s) for s in shards],
+            "shards": sorted(present), "of": n, "started": min(m.get("started", "") for m in manifests)}
+    _write_atomic(out / "run.json", json.dumps(info, indent=2).encode())
+    return finalize(out, campaign, entries, info)
+
+
+def counts(verdicts: pd.DataFrame) -> pd.DataFrame:
+    """Pass/fail/error/skipped counts per requirement, in requirement order."""
+    if not len(verdicts):
+        return pd.DataFrame(columns=["requirement", "pass", "fail", "error", "skipped"])
+    t = (verdicts.groupby(["requirement", "verdict"], sort=False).size().unstack(fill_value=0)
+         .reindex(columns=["pass", "fail", "error", "skipped"], fill_value=0))
+    t = t.reindex(list(dict.fromkeys(verdicts.requirement)))
+    return t.reset_index()
+
+
+def worst(verdicts: pd.DataFrame, n=10) -> pd.DataFrame:
+    """The n lowest finite margins (failures first)."""
+    v = verdicts[np.isfinite(verdicts.margin.astype(float))]
+    return v.sort_values("margin", kind="stable").head(n)
+
+
+__all__ = ["run_campaign", "judge_dir", "merge", "finalize", "parse_shard", "shard_entries", "Outcome",
+           "RunError", "CampaignError", "counts", "worst", "exit_code"]

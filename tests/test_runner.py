@@ -1,0 +1,214 @@
+"""Campaign runs end to end: results directory, JUnit against the schema, a killed run
+resumed equals an uninterrupted one, two shards merged equal one run, a replayed scenario
+gives the same verdict and margin, `judge` re-judges without simulating, `diff` finds a
+planted verdict flip and margin erosion. One tiny campaign, 2 s scenarios, batches of 2
+(one compiled program for every run here)."""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import xmlschema
+
+from enginesim.campaign import parse_campaign
+from enginesim.runner import RunError, exit_code, judge_dir, merge, run_campaign
+from enginesim.summary import diff, show
+
+CAMPAIGN = """
+[campaign]
+name = "tiny"
+engine = "x62df"
+record_hz = 20
+
+[[sweep]]
+name = "warm_{initial.speed_rpm:.0f}"
+duration_s = 2.0
+commands = [{ t_s = 0.0, speed_setpoint_rpm = 60.0 }]
+over = { "initial.speed_rpm" = [55.0, 60.0, 65.0] }
+tags = ["warm"]
+
+[[scenario]]
+name = "ccm3"
+duration_s = 2.0
+initial = { speed_rpm = 60.0 }
+commands = [{ t_s = 0.0, speed_setpoint_rpm = 60.0 }]
+faults = [{ kind = "CCMDropout", ccm = 3, t_on_s = 0.5 }]
+tags = ["ccm"]
+
+[[requirement]]
+name = "below_70"
+kind = "always"
+signal = "speed_rpm"
+max = 70.0
+
+[[requirement]]
+name = "rail_floor"
+kind = "always"
+signal = "rail_p_bar"
+min = 500.0
+from_s = 0.5
+
+[[requirement]]
+name = "ccm_alarm"
+kind = "event_within"
+event = "ccm_*_lost"
+after = "fault:CCMDropout"
+within_s = 1.0
+tags = ["ccm"]
+
+[[requirement]]
+name = "no_overspeed"
+kind = "never"
+event = "overspeed"
+"""
+# the night after: one requirement tightened until warm_65 fails, one eroded but passing
+EDITED = CAMPAIGN.replace("max = 70.0", "max = 63.2").replace("min = 500.0", "min = 640.0")
+DROP = ["wall_s", "batch", "batch_size"]
+
+
+@pytest.fixture(scope="module")
+def campaign_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("c") / "tiny.toml"
+    p.write_text(CAMPAIGN)
+    return p
+
+
+@pytest.fixture(scope="module")
+def full(campaign_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "r"
+    return run_campaign(campaign_file, out, batch=2)
+
+
+def tables(path):
+    p = Path(path)
+    from enginesim.results import _read_timeseries
+    sc = pd.read_parquet(p / "scenarios.parquet")
+    return {"scenarios": sc.drop(columns=DROP), "timeseries": _read_timeseries(p / "timeseries", list(sc.scenario)),
+            **{k: pd.read_parquet(p / f"{k}.parquet") for k in ("cycles", "events", "verdicts")}}
+
+
+def assert_same(a, b):
+    ta, tb = tables(a), tables(b)
+    for k in ta:
+        pd.testing.assert_frame_equal(ta[k], tb[k], check_exact=True, obj=k)
+
+
+def test_results_directory_verdicts_and_exit_code(full):
+    p = full.path
+    for name in ("manifest.json", "scenarios.parquet", "cycles.parquet", "events.parquet", "verdicts.parquet",
+                 "junit.xml", "crank.parquet"):
+        assert (p / name).is_file(), name
+    assert list((p / "timeseries").glob("part-*.parquet"))
+    m = json.loads((p / "manifest.json").read_text())
+    assert m["campaign_hash"] and m["engines"]["x62df"] and m["seeds"] == {n: 0 for n in full.scenarios.scenario}
+    v = full.verdicts
+    # 4 scenarios x 3 requirements for all, plus the CCM alarm on the one CCM scenario
+    assert len(v) == 4 * 3 + 1
+    assert set(v.verdict) == {"pass"} and full.code == 0
+    alarm = v[v.requirement == "ccm_alarm"].iloc[0]
+    assert alarm.scenario == "ccm3" and 0.0 <= alarm.margin <= 1.0 and 0.5 <= alarm.t_s <= 1.5
+    sc = full.scenarios
+    # campaign order: [[scenario]] tables, then the sweeps' expansions
+    assert list(sc.scenario) == ["ccm3", "warm_55", "warm_60", "warm_65"]
+    assert set(sc.status) == {"ok"} and (sc.wall_s > 0).all() and len(set(sc.scenario_hash)) == 4
+    assert json.loads(sc.faults[sc.scenario == "ccm3"].iloc[0])[0] == {"kind": "CCMDropout", "ccm": 3,
+                                                                       "t_on_s": 0.5, "t_off_s": None}
+
+
+def test_junit_validates_and_counts_match(full):
+    schema = xmlschema.XMLSchema(Path(__file__).parent / "data" / "junit.xsd")
+    path = full.path / "junit.xml"
+    schema.validate(path)
+    import xml.etree.ElementTree as ET
+    root = ET.parse(path).getroot()
+    cases = root.findall("./testsuite/testcase")
+    assert int(root.get("tests")) == len(cases) == len(full.verdicts)
+    suite = root.find("./testsuite[@name='ccm3']")
+    props = {p.get("name"): p.get("value") for p in suite.find("properties")}
+    assert props["seed"] == "0" and "--only ccm3" in props["replay"] and len(props["scenario_hash"]) == 16
+
+
+def test_killed_run_resumed_equals_uninterrupted(campaign_file, full, tmp_path):
+    out = tmp_path / "r"
+
+    def kill(key):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(campaign_file, out, batch=2, on_batch=kill)
+    assert not (out / "manifest.json").exists() and len(list((out / "batches").glob("*/done.json"))) == 1
+    # what a batch killed mid-way leaves: a part and a batch folder without done.json
+    (out / "batches" / "deadbeefdeadbeef").mkdir()
+    shutil.copy(next((out / "timeseries").glob("*.parquet")), out / "timeseries" / "part-deadbeefdeadbeef-00000.parquet")
+    with pytest.raises(RunError, match="not empty"):
+        run_campaign(campaign_file, out, batch=2)
+    res = run_campaign(campaign_file, out, batch=2, resume=True)
+    assert res.code == 0 and not (out / "batches" / "deadbeefdeadbeef").exists()
+    assert_same(full.path, out)
+
+
+def test_two_shards_merged_equal_one_run(campaign_file, full, tmp_path):
+    a = run_campaign(campaign_file, tmp_path / "s1", shard=(1, 2), batch=2)
+    b = run_campaign(campaign_file, tmp_path / "s2", shard=(2, 2), batch=2)
+    assert list(a.scenarios.scenario) == ["ccm3", "warm_60"]
+    assert list(b.scenarios.scenario) == ["warm_55", "warm_65"]
+    merged = merge(tmp_path / "m", [tmp_path / "s2", tmp_path / "s1"])
+    assert merged.code == 0
+    assert_same(full.path, merged.path)
+    with pytest.raises(RunError, match="distinct shards"):
+        merge(tmp_path / "m2", [tmp_path / "s1", tmp_path / "s1"])
+
+
+def test_replay_of_one_scenario_gives_the_same_verdicts(campaign_file, full, tmp_path):
+    one = run_campaign(campaign_file, tmp_path / "one", only=("warm_65",), batch=2)
+    mine = full.verdicts[full.verdicts.scenario == "warm_65"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(one.verdicts, mine, check_exact=True)
+
+
+def test_judge_rejudges_and_diff_finds_flip_and_erosion(full, tmp_path):
+    night2 = tmp_path / "night2"
+    shutil.copytree(full.path, night2)
+    edited = parse_campaign(EDITED, source="tiny.toml")
+    res = judge_dir(night2, edited)
+    v = res.verdicts.set_index(["scenario", "requirement"])
+    assert v.loc[("warm_65", "below_70"), "verdict"] == "fail" and res.code == 1
+    d = diff(full.path, night2, tol=0.25)
+    flips = set(zip(d.flips.scenario, d.flips.requirement))
+    assert ("warm_65", "below_70") in flips and set(d.flips.new) == {"fail"}
+    old = full.verdicts.set_index(["scenario", "requirement"]).margin
+    new = v.margin
+    expect = {k for k in old.index if k[1] in ("below_70", "rail_floor") and v.loc[k, "verdict"] == "pass"
+              and new[k] < old[k] - 0.25 * abs(old[k])}
+    assert expect and set(zip(d.eroded.scenario, d.eroded.requirement)) == expect
+    assert d.regressed and not diff(full.path, full.path).regressed
+    text = show(night2)
+    assert "below_70" in text and "warm_65" in text
+
+
+def test_exit_codes_follow_the_contract():
+    ok = pd.DataFrame({"status": ["ok", "ok"]})
+    v = pd.DataFrame({"verdict": ["pass", "skipped"]})
+    assert exit_code(ok, v) == 0
+    assert exit_code(ok, v.assign(verdict=["pass", "fail"])) == 1
+    assert exit_code(pd.DataFrame({"status": ["ok", "failed"]}), v.assign(verdict=["fail", "error"])) == 3
+
+
+def test_cli_show_and_usage_errors(full, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "enginesim.cli", "show", str(full.path)], capture_output=True,
+                       text=True)
+    assert r.returncode == 0 and "worst margins" in r.stdout and "ccm_alarm" in r.stdout
+    for args in (["run", "nope.toml", "--out", str(tmp_path / "x")], ["show", str(tmp_path)],
+                 ["run", str(full.path / "campaign.toml"), "--out", str(tmp_path / "y"), "--shard", "3/2"]):
+        r = subprocess.run([sys.executable, "-m", "enginesim.cli", *args], capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, args
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_margins_are_finite_where_they_should_be(full):
+    v = full.verdicts
+    sig = v[v.kind == "always"]
+    assert np.isfinite(sig.margin).all() and (sig.unit.isin(["rpm", "bar"])).all()

@@ -49,11 +49,12 @@ from fnmatch import fnmatchcase
 import numpy as np
 import pandas as pd
 
+from .units import unit_of
+
 KINDS = ("always", "eventually", "recovers", "never", "event_within")
 SIGNAL_KINDS = ("always", "eventually", "recovers")
 EVENT_KINDS = ("never", "event_within")
 DERIVED_CYCLE_SIGNALS = ("pmax_spread_bar", "imep_spread_bar", "speed_cycle_rpm")
-UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "l", "s")
 COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
 TOL_S = 1e-9
 
@@ -141,10 +142,7 @@ class Requirement:
         wildcards skipped: p_cyl_bar_* -> bar); "s" for event kinds; "" if unknown."""
         if self.kind in EVENT_KINDS:
             return "s"
-        parts = (self.signal or "").split("_")
-        while parts and (parts[-1].isdigit() or any(c in parts[-1] for c in "*?[]")):
-            parts.pop()
-        return parts[-1] if len(parts) > 1 and parts[-1] in UNITS else ""
+        return unit_of(self.signal or "")
 
     def check_names(self, signals, events) -> None:
         """ValueError unless `signal` matches one of `signals` (derived ones included) and

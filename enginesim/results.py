@@ -17,6 +17,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .records import signal_order
+from .units import unit_of
 
 # records that are not timeseries columns
 _NOT_SIGNALS = {"alarms", "relief_open", "failed"}
@@ -89,8 +90,16 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 
 def _write_parquet(df: pd.DataFrame, path: Path) -> None:
+    """Atomically, with each column's unit in its field metadata and all of them, with the
+    table's name, in the schema metadata (key "enginesim")."""
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    units = {c: unit_of(c) for c in table.column_names}
+    schema = pa.schema([f.with_metadata({"unit": units[f.name]}) if units[f.name] else f for f in table.schema],
+                       metadata={**(table.schema.metadata or {}),
+                                 b"enginesim": json.dumps({"table": "timeseries" if path.parent.name == "timeseries" else path.stem,
+                                                           "units": {k: v for k, v in units.items() if v}}).encode()})
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp)
+    pq.write_table(table.cast(schema), tmp)
     os.replace(tmp, path)
 
 

@@ -81,10 +81,13 @@ class Diff:
     removed: list
     wall_old_s: float
     wall_new_s: float
+    new_checks: pd.DataFrame = None    # (scenario, requirement) judged only in NEW, with verdicts
+    dropped_checks: int = 0
 
     @property
     def regressed(self) -> bool:
-        return bool(len(self.eroded) or len(self.new_errors) or (self.flips.new != "pass").any())
+        new_fails = self.new_checks is not None and (self.new_checks.verdict.isin(["fail", "error"])).any()
+        return bool(len(self.eroded) or len(self.new_errors) or (self.flips.new != "pass").any() or new_fails)
 
     def report(self) -> str:
         ch = (self.wall_new_s / self.wall_old_s - 1) * 100 if self.wall_old_s > 0 else float("nan")
@@ -92,6 +95,9 @@ class Diff:
                  f"margins eroded (still passing): {len(self.eroded)}", table(self.eroded), "",
                  f"new errors: {len(self.new_errors)}", table(self.new_errors), "",
                  f"scenarios added {len(self.added)}, removed {len(self.removed)}",
+                 f"checks (scenario x requirement) only in the new run: {len(self.new_checks)} "
+                 f"({', '.join(f'{k} {v}' for k, v in self.new_checks.verdict.value_counts().items()) or 'none'}); "
+                 f"only in the old run: {self.dropped_checks}",
                  f"wall time {self.wall_old_s:.1f} s -> {self.wall_new_s:.1f} s ({ch:+.0f} %)"]
         return "\n".join(lines)
 
@@ -118,6 +124,10 @@ def diff(old, new, tol: float = 0.25, abs_tol: float = 0.0) -> Diff:
     ne = s1[(s1.status != "ok") & s1.scenario.isin(ok_before)]
     new_errors = pd.DataFrame({"scenario": ne.scenario, "status": ne.status, "stage": ne.failed_stage,
                                "detail": ne.failed_detail}).reset_index(drop=True)
-    return Diff(flips=flips, eroded=eroded, new_errors=new_errors,
+    keys = ["scenario", "requirement"]
+    new_checks = v1.merge(v0[keys], on=keys, how="left", indicator=True)
+    new_checks = new_checks[new_checks._merge == "left_only"].drop(columns="_merge").reset_index(drop=True)
+    dropped = len(v0.merge(v1[keys], on=keys, how="left", indicator=True).query("_merge == 'left_only'"))
+    return Diff(flips=flips, eroded=eroded, new_errors=new_errors, new_checks=new_checks, dropped_checks=dropped,
                 added=sorted(set(s1.scenario) - set(s0.scenario)), removed=sorted(set(s0.scenario) - set(s1.scenario)),
                 wall_old_s=float(m0.get("wall_s", 0.0)), wall_new_s=float(m1.get("wall_s", 0.0)))

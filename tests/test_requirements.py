@@ -363,7 +363,7 @@ def test_unknown_signal_row_is_error_and_duplicates_raise():
 
 @pytest.mark.parametrize("signal, kind, unit", [
     ("speed_rpm", "always", "rpm"), ("p_cyl_bar_*", "always", "bar"), ("fcv_pct_2", "always", "pct"),
-    ("torque_knm", "always", "knm"), ("ecs_mode", "always", ""), ("rpm", "always", ""), (None, "never", "s")])
+    ("torque_knm", "always", "knm"), ("ecs_mode", "always", "code"), ("rpm", "always", ""), (None, "never", "s")])
 def test_unit(signal, kind, unit):
     r = Requirement("u", kind, signal=signal, max=1.0) if signal else Requirement("u", kind, event="x")
     assert r.unit() == unit

@@ -212,3 +212,14 @@ def test_margins_are_finite_where_they_should_be(full):
     v = full.verdicts
     sig = v[v.kind == "always"]
     assert np.isfinite(sig.margin).all() and (sig.unit.isin(["rpm", "bar"])).all()
+
+
+def test_parquet_files_carry_units_in_their_schema(full):
+    import pyarrow.parquet as pq
+    ts = pq.read_schema(next((full.path / "timeseries").glob("*.parquet")))
+    assert ts.field("rail_p_bar").metadata[b"unit"] == b"bar"
+    assert ts.field("p_cyl_bar_3").metadata[b"unit"] == b"bar" and ts.field("t_s").metadata[b"unit"] == b"s"
+    meta = json.loads(ts.metadata[b"enginesim"])
+    assert meta["table"] == "timeseries" and meta["units"]["speed_rpm"] == "rpm"
+    v = pq.read_schema(full.path / "verdicts.parquet")
+    assert json.loads(v.metadata[b"enginesim"])["table"] == "verdicts"

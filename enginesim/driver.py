@@ -337,7 +337,7 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
     # cycles a chunk can complete: up to 1.5x rated speed, with margin
     n_slots = int(math.ceil(n_chunk * rec_dt * 1.5 * spec.engine.rated_speed_rpm / 60.0)) + 4
     cyc = jnp.full((b, n_slots, spec.n_cyl, 4), jnp.nan, fdt)
-    cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles))
+    cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles), dtype=fdt)
 
     sharding = batch_sharding(devs)
     scen, table, template_b, load, win_start, state0, hl, bufs, cyc = shard(
@@ -418,30 +418,45 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
 
 class CycleCollector:
     """Host side of the cycle ring: after each chunk, the cycles each cylinder completed
-    in it are read from their slots; a cycle's row is complete once every cylinder has it."""
+    in it are read from their slots into one preallocated array per batch, indexed by
+    cycle number (grown by doubling: memory is 4 values per cylinder and cycle, not a
+    Python object each); a cycle's row is complete once every cylinder has it."""
 
-    def __init__(self, n_real, n_cyl, n_slots, counts):
+    def __init__(self, n_real, n_cyl, n_slots, counts, dtype=np.float32):
         self.n_real, self.n_cyl, self.n_slots = n_real, n_cyl, n_slots
-        self.counts = np.asarray(counts)[:n_real].copy()
-        self.found = [dict() for _ in range(n_real)]     # cycle number -> (C, 4)
+        self.counts = np.asarray(counts)[:n_real].astype(np.int64)
+        self.base = self.counts.min(axis=1) + 1 if n_real else np.zeros(0, np.int64)  # first new cycle
+        self.values = np.full((n_real, 64, n_cyl, 4), np.nan, dtype)
 
     def take(self, ring, counts):
-        ring, counts = np.asarray(ring)[:self.n_real], np.asarray(counts)[:self.n_real]
+        ring, counts = np.asarray(ring)[:self.n_real], np.asarray(counts)[:self.n_real].astype(np.int64)
         if np.any(counts - self.counts > self.n_slots):
             warnings.warn("more cycles in a chunk than the ring holds (speed above 1.5x rated); "
                           "the oldest are missing from cycles()", RuntimeWarning, stacklevel=3)
-        for b, j in zip(*np.nonzero(counts > self.counts)):
-            for n in range(max(self.counts[b, j] + 1, counts[b, j] - self.n_slots + 1, 1), counts[b, j] + 1):
-                row = self.found[b].setdefault(int(n), np.full((self.n_cyl, 4), np.nan))
-                row[j] = ring[b, n % self.n_slots, j]
-        self.counts = counts.copy()
+        lo = np.maximum(np.maximum(self.counts + 1, counts - self.n_slots + 1), 1)
+        k = np.maximum(counts - lo + 1, 0).ravel()
+        self.counts = counts
+        total = int(k.sum())
+        if not total:
+            return
+        # every (scenario, cylinder, cycle) completed in this chunk, as flat index arrays
+        cell = np.repeat(np.arange(k.size), k)
+        n = np.repeat(lo.ravel(), k) + np.arange(total) - np.repeat(np.cumsum(k) - k, k)
+        b, j = cell // self.n_cyl, cell % self.n_cyl
+        row = n - self.base[b]
+        if row.max() >= self.values.shape[1]:
+            cap = max(2 * self.values.shape[1], int(row.max()) + 1)
+            grown = np.full((self.n_real, cap, self.n_cyl, 4), np.nan, self.values.dtype)
+            grown[:, :self.values.shape[1]] = self.values
+            self.values = grown
+        self.values[b, row, j] = ring[b, n % self.n_slots, j]
 
     def rows(self):
         """Per scenario: (cycle numbers (N,), values (N, C, 4)) of the complete cycles."""
         out = []
-        for found in self.found:
-            ns = sorted(n for n, v in found.items() if np.all(np.isfinite(v[:, 3])))
-            out.append((np.asarray(ns, int), np.asarray([found[n] for n in ns]).reshape(len(ns), self.n_cyl, 4)))
+        for b in range(self.n_real):
+            done = np.flatnonzero(np.all(np.isfinite(self.values[b, :, :, 3]), axis=1))
+            out.append((self.base[b] + done, self.values[b, done].astype(np.float64)))
         return out
 
 

@@ -139,6 +139,8 @@ def test_shipped_campaigns_parse():
     root = Path(__file__).parent.parent / "campaigns"
     smoke = load_campaign(root / "smoke.toml")
     assert 3 <= len(smoke.entries) <= 10 and smoke.requirements
-    for name in ("paper_validation.toml", "nightly.toml"):
-        if (root / name).exists():
-            assert load_campaign(root / name).requirements
+    paper = load_campaign(root / "paper_validation.toml")
+    assert len(paper.entries) == 3 and len(paper.requirements) >= 10
+    nightly = load_campaign(root / "nightly.toml")
+    assert len(nightly.entries) >= 300 and len(nightly.requirements) >= 20
+    assert {e.scenario.name for e in nightly.entries} >= {f"x62df_start_{a:03d}" for a in range(0, 360, 15)}

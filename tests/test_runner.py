@@ -223,3 +223,16 @@ def test_parquet_files_carry_units_in_their_schema(full):
     assert meta["table"] == "timeseries" and meta["units"]["speed_rpm"] == "rpm"
     v = pq.read_schema(full.path / "verdicts.parquet")
     assert json.loads(v.metadata[b"enginesim"])["table"] == "verdicts"
+
+
+def test_smoke_campaign_passes_from_the_command_line(tmp_path):
+    """The README's first run: exit 0, every requirement judged, JUnit valid."""
+    root = Path(__file__).parent.parent
+    out = tmp_path / "smoke"
+    r = subprocess.run([sys.executable, "-m", "enginesim.cli", "run", str(root / "campaigns" / "smoke.toml"),
+                        "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "speed_recovers" in r.stdout and "exit 0" in r.stdout
+    v = pd.read_parquet(out / "verdicts.parquet")
+    assert len(v) == 16 and set(v.verdict) == {"pass"}
+    xmlschema.XMLSchema(Path(__file__).parent / "data" / "junit.xsd").validate(out / "junit.xml")

@@ -185,3 +185,25 @@ def test_mixed_diesel_gas_operation_runs_and_conserves_energy(x62):
     assert np.all(fuel_kg > 0)
     np.testing.assert_allclose(heat, fuel_kg * np.asarray(params.lhvs, dtype=float), rtol=0.005)
     assert 85.0 < float(final.omega) * 30 / np.pi < 110.0
+
+
+def test_start_angle_moved_behind_the_crank_still_fires_once(params64):
+    """The ECS moves the start of injection with the load every period; a start angle that
+    jumps earlier past the crank between two steps must still start the pulse (at once),
+    and the pulse that has just started must not start again (found by fuzzing: a skipped
+    cycle every other revolution at 70 % speed)."""
+    ip, dt = params64.inj, float(params64.dt_s)
+    dphi = 0.007                                   # rad per step, about 67 rpm
+    soi = jnp.asarray([[0.5]])
+    step = lambda elapsed, local0: fuel.injector_step(
+        ip, 900 * BAR, jnp.asarray([[elapsed]]), soi, jnp.asarray([[0.012]]), jnp.asarray([[local0]]),
+        dphi, dt, jnp.asarray([[True]]), jnp.asarray([[False]]), jnp.asarray([[0.0]]))
+    # the crank is 0.01 rad past the (new) start angle, no pulse for a revolution: fires now
+    e1, _ = step(fuel.IDLE, 0.51)
+    assert float(e1[0, 0]) == pytest.approx(dt)          # the pulse's clock started this step
+    # a pulse that started two steps ago runs on; it does not restart
+    e1, vol = step(5 * dt, 0.51)
+    assert float(e1[0, 0]) == pytest.approx(6 * dt) and float(vol[0, 0]) > 0
+    # far behind the crank (more than LATE_RAD): this cycle's pulse is gone, none starts
+    e1, vol = step(fuel.IDLE, 0.5 + fuel.LATE_RAD + 0.01)
+    assert float(e1[0, 0]) == fuel.IDLE and float(vol[0, 0]) == 0.0

@@ -51,6 +51,12 @@ def rates(params: PlantParams, mass, temp, b: Boundary, res: Reservoirs):
     p = mass * params.gas_r * temp / b.vol
     mdot = mass_flow(params, b.cda, res.p, res.t, p[:, None], temp[:, None], res.r)   # (C, R)
     mdot = jnp.where(res.one_way, jnp.maximum(mdot, 0.0), mdot)
+    # no restriction moves more in one step than would bring the cylinder to its
+    # reservoir's pressure (at the cylinder's V and T): with a large open valve at a small
+    # volume (an exhaust valve stuck open near TDC) the flow's time constant falls below
+    # dt and an explicit step overshoots, chatters and drives the pressure negative
+    m_eq = jnp.abs(res.p - p[:, None]) * (b.vol / (params.gas_r * temp))[:, None] / params.dt_s
+    mdot = jnp.clip(mdot, -m_eq, m_eq)
     t_up = jnp.where(mdot > 0.0, res.t, temp[:, None])
     enthalpy = jnp.sum(mdot * (params.cp * t_up - params.cv * temp[:, None]), axis=-1)
     dm = jnp.sum(mdot, axis=-1)

@@ -3,12 +3,15 @@ Injection" and "Fuel oil system / Pilot fuel oil system"). The main and the pilo
 the same model with different parameters."""
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 from .params import InjectorParams, RailParams
 
 TWO_PI = 2.0 * jnp.pi
 IDLE = 1e3   # elapsed time (s) that marks an injector with no pulse running
+LATE_RAD = 10.0 * math.pi / 180.0   # a start angle moved this far behind the crank still fires
 
 
 def pump_flow(rp: RailParams, n_rel, fcv_pct):
@@ -74,7 +77,12 @@ def injector_step(ip: InjectorParams, p_rail, elapsed, soi, dur, local0, dphi, d
     t, v = map_points(ip, p_rail)
     ahead = jnp.mod(soi - local0, TWO_PI)
     start = alive & (dphi > 0.0) & (ahead < dphi)
-    e0 = jnp.where(start, -ahead / jnp.where(dphi > 0.0, dphi, 1.0) * dt, elapsed)
+    # the ECS moves the start angle with the load each period: when it moves earlier past
+    # the crank between two steps, the crank never passes it and the cylinder would skip
+    # a whole cycle (a misfire the fuzzer found); the pulse starts at once instead, unless
+    # one started within the last half revolution
+    late = alive & (dphi > 0.0) & (TWO_PI - ahead < LATE_RAD) & (elapsed * dphi > jnp.pi * dt) & ~start
+    e0 = jnp.where(start, -ahead / jnp.where(dphi > 0.0, dphi, 1.0) * dt, jnp.where(late, 0.0, elapsed))
     e1 = e0 + dt
     d = jnp.maximum(dur, 0.0)
     a, b = jnp.clip(e1, 0.0, d), jnp.clip(e0, 0.0, d)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from . import faults as flt
 from .catalog import load_engine
+from .ecs.reference import ECSSettings
 from .requirements import Requirement, parse_requirement
 from .scenario import Command, Initial, Load, Scenario, ScenarioError
 from .spec import EngineFileError
@@ -51,6 +52,17 @@ class Settings:
 
 
 @dataclass(frozen=True)
+class FuzzSettings:
+    """The `[fuzz]` table: the fault model `enginesim fuzz` draws from for this campaign
+    (command-line options override it). kinds: fault kinds (default every kind the engine
+    has); max_faults per scenario; batch: scenarios simulated at once; seed of the search."""
+    kinds: tuple[str, ...] = ()
+    max_faults: int = 3
+    batch: int = 32
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class Entry:
     """One scenario of the campaign: its engine (name or resolved path), the scenario, and
     the table it came from (for messages)."""
@@ -67,6 +79,8 @@ class Campaign:
     source: str
     digest: str
     text: str = dataclasses.field(default="", repr=False)
+    ecs: ECSSettings = ECSSettings()     # the [ecs] table: the reference ECS's settings
+    fuzz: FuzzSettings = FuzzSettings()  # the [fuzz] table: the fault model to fuzz with
 
     @property
     def name(self) -> str:
@@ -200,6 +214,36 @@ def scenario_from_table(table: dict) -> tuple[Scenario, str | None]:
             kw[k] = tuple(make(t, f"{k}[{i}]") for i, t in enumerate(table[k]))
     engine = _coerce(table["engine"], str, "engine") if "engine" in table else None
     return Scenario(**kw), engine
+
+
+def _plain(obj) -> dict:
+    """A dataclass's fields that differ from their defaults, tuples as lists (TOML arrays)."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if f.default is not dataclasses.MISSING and v == f.default or v is None:
+            continue
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def scenario_to_table(sc: Scenario, engine: str | None = None) -> dict:
+    """The `[[scenario]]` table that `scenario_from_table` reads back as `sc`."""
+    inverse = {cls: kind for kind, cls in FAULT_KINDS.items() if isinstance(cls, type)}
+    t = {"name": sc.name, "duration_s": sc.duration_s}
+    if engine:
+        t["engine"] = engine
+    for key in ("initial", "load"):
+        if getattr(sc, key) != type(getattr(sc, key))():
+            t[key] = _plain(getattr(sc, key))
+    if sc.commands:
+        t["commands"] = [_plain(c) for c in sc.commands]
+    if sc.faults:
+        t["faults"] = [{"kind": inverse[type(f)], **_plain(f)} for f in sc.faults]
+    t["seed"] = sc.seed
+    if sc.tags:
+        t["tags"] = list(sc.tags)
+    return t
 
 
 # ------------------------------------------------------------------------------ sweeps
@@ -348,6 +392,29 @@ def _settings(table) -> Settings:
     return s
 
 
+def _ecs(table) -> ECSSettings:
+    """The [ecs] table: fields of the reference ECS's ECSSettings, each >= 0 (a time may
+    be inf: never)."""
+    st = _build(ECSSettings, table, "")
+    for f in dataclasses.fields(st):
+        v = getattr(st, f.name)
+        if v is not None and not (v >= 0 and (math.isfinite(v) or f.name.endswith("_s"))):
+            raise ValueError(f"{f.name}: must be >= 0{' (inf: never)' if f.name.endswith('_s') else ''}, got {v}")
+    return st
+
+
+def _fuzz(table) -> FuzzSettings:
+    from .testing.space import FAULT_KINDS as FUZZ_KINDS
+    f = _build(FuzzSettings, table, "")
+    bad = [k for k in f.kinds if k not in FUZZ_KINDS]
+    if bad:
+        raise ValueError(f"kinds: unknown fault kind {bad[0]!r} (known: {', '.join(FUZZ_KINDS)})")
+    for key in ("max_faults", "batch"):
+        if getattr(f, key) < 1:
+            raise ValueError(f"{key}: must be at least 1, got {getattr(f, key)}")
+    return f
+
+
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
 
 
@@ -370,14 +437,23 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
     except tomllib.TOMLDecodeError as e:
         raise CampaignError(f"{source}: TOML syntax: {e}") from None
     for k in doc:
-        if k not in ("campaign", "scenario", "sweep", "requirement"):
-            fail(f"[{k}]", "unknown table (known: [campaign], [[scenario]], [[sweep]], [[requirement]])")
+        if k not in ("campaign", "ecs", "fuzz", "scenario", "sweep", "requirement"):
+            fail(f"[{k}]", "unknown table (known: [campaign], [ecs], [fuzz], [[scenario]], [[sweep]], "
+                           "[[requirement]])")
     if not isinstance(doc.get("campaign"), dict):
         fail("[campaign]", "missing (name, engine, dt_s, ecs_period_s, record_hz, mode)")
     try:
         settings = _settings(doc["campaign"])
     except ValueError as e:
         fail("[campaign]", e)
+    try:
+        ecs = _ecs(doc.get("ecs", {}))
+    except ValueError as e:
+        fail("[ecs]", e)
+    try:
+        fuzz = _fuzz(doc.get("fuzz", {}))
+    except ValueError as e:
+        fail("[fuzz]", e)
     for k in ("scenario", "sweep", "requirement"):
         if k in doc and not isinstance(doc[k], list):
             fail(f"[{k}]", f"must be an array of tables: write [[{k}]]")
@@ -432,7 +508,7 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
         requirements.append(r)
     digest = hashlib.sha256(text.encode()).hexdigest()
     return Campaign(settings=settings, entries=tuple(entries), requirements=tuple(requirements), source=source,
-                    digest=digest, text=text)
+                    digest=digest, text=text, ecs=ecs, fuzz=fuzz)
 
 
 def _names(settings, specs) -> tuple[set, set]:

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from .catalog import list_engines, load_engine
+from .campaign import CampaignError
 from .spec import EngineFileError
 
 
@@ -39,14 +40,16 @@ def _cmd_demo(args) -> int:
 
 
 def _devices(text):
-    if text == "all":
-        return None
+    return None if text == "all" else _positive(text)
+
+
+def _positive(text):
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of devices or 'all', got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if n < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1 device, got {n}")
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {n}")
     return n
 
 
@@ -90,6 +93,52 @@ def _cmd_diff(args) -> int:
     d = diff(args.old, args.new, tol=args.tol, abs_tol=args.abs_tol)
     print(d.report())
     return 1 if d.regressed else 0
+
+
+def _cmd_fuzz(args) -> int:
+    from pathlib import Path
+
+    from .campaign import load_campaign
+    from .fuzz import fuzz, write_report
+    from .testing.space import FAULT_KINDS
+    campaign = load_campaign(args.campaign)
+    kinds = tuple(k.strip() for k in args.kinds.split(",")) if args.kinds else None
+    bad = [k for k in kinds or () if k not in FAULT_KINDS]
+    if bad:
+        raise CampaignError(f"--kinds: unknown fault kind {bad[0]!r} (known: {', '.join(FAULT_KINDS)})")
+    bar = None
+    if not args.quiet:
+        bar = lambda done, budget, best: print(f"fuzz: {done}/{budget} simulations, lowest relative margin "
+                                               f"{best:.4g}", file=sys.stderr, flush=True)
+    report = fuzz(campaign, args.budget, batch=args.batch, seed=args.seed, max_faults=args.max_faults,
+                  kinds=kinds, progress=bar)
+    out = Path(args.out or Path("results") / f"fuzz-{campaign.name}")
+    print(report.summary())
+    for path in write_report(report, out):
+        print(f"wrote {path}")
+    if report.falsified:
+        print(f"replay: enginesim run {out / 'replay.toml'} --out {out / 'replay'}")
+    return 1 if report.falsified else 0
+
+
+def _cmd_plot(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")   # no display in CI: never pick a GUI backend
+    from .plotfiles import write_plots
+    nothing = not (args.signal or args.pmax or args.timeline or args.margins or args.heatmap)
+    for path in write_plots(args.dir, args.out, scenarios=args.scenario, signals=args.signal or
+                            (["speed_rpm"] if nothing else []), color_by=args.color_by, pmax=args.pmax,
+                            timeline=args.timeline, margins=args.margins, heatmaps=args.heatmap or ()):
+        print(path)
+    return 0
+
+
+def _cmd_report(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")
+    from .report import write
+    print(write(args.dir, args.out))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -138,15 +187,45 @@ def main(argv=None) -> int:
                     help="flag a passing margin that shrank by more than this fraction (default 0.25)")
     df.add_argument("--abs-tol", type=float, default=0.0, help="... and by more than this, in its unit")
     df.set_defaults(fn=_cmd_diff)
+    fz = sub.add_parser("fuzz", help="search fault scenarios that violate the campaign's requirements")
+    fz.add_argument("campaign", help="campaign TOML file: its scenarios are the operating points to fault")
+    fz.add_argument("--budget", type=_positive, required=True, help="most simulations to spend")
+    fz.add_argument("--batch", type=_positive, help="scenarios simulated at once (default: [fuzz] batch, 32)")
+    fz.add_argument("--seed", type=int, help="random seed of the search (default: [fuzz] seed, 0)")
+    fz.add_argument("--max-faults", type=_positive, help="most faults per scenario (default: [fuzz] max_faults, 3)")
+    fz.add_argument("--kinds", help="fault kinds to draw, comma-separated (default: [fuzz] kinds, else all "
+                                    "the engine has)")
+    fz.add_argument("--out", help="directory for replay.toml, history.parquet, fuzz.json (default results/fuzz-NAME)")
+    fz.add_argument("--quiet", action="store_true", help="no progress lines")
+    fz.set_defaults(fn=_cmd_fuzz)
+    pl = sub.add_parser("plot", help="write PNG plots of a results directory")
+    pl.add_argument("dir")
+    pl.add_argument("--scenario", action="append", metavar="PATTERN",
+                    help="scenarios to plot (fnmatch; repeatable; default all)")
+    pl.add_argument("--signal", action="append", metavar="NAME",
+                    help="one PNG of this signal's traces per --signal (repeatable; default speed_rpm)")
+    pl.add_argument("--color-by", metavar="PARAM",
+                    help="colour the traces by 'verdict' or a sweep parameter (initial.crank_deg, faults[0].ccm, ...)")
+    pl.add_argument("--pmax", action="store_true", help="per-cylinder firing pressure per revolution, per scenario")
+    pl.add_argument("--timeline", action="store_true", help="events and alarms per scenario")
+    pl.add_argument("--margins", action="store_true", help="margin distribution per requirement")
+    pl.add_argument("--heatmap", action="append", nargs=3, metavar=("REQUIREMENT", "X", "Y"),
+                    help="a requirement's margin over two sweep parameters (repeatable)")
+    pl.add_argument("--out", help="output directory (default DIR/plots)")
+    pl.set_defaults(fn=_cmd_plot)
+    rp = sub.add_parser("report", help="write a self-contained HTML report of a results directory")
+    rp.add_argument("dir")
+    rp.add_argument("--out", help="HTML file (default DIR/report.html)")
+    rp.set_defaults(fn=_cmd_report)
     args = p.parse_args(argv)
     from .devices import enable_compilation_cache
     enable_compilation_cache()
-    from .campaign import CampaignError
     from .runner import RunError
     from .scenario import ScenarioError
+    from .analysis import AnalysisError
     try:
         return args.fn(args)
-    except (EngineFileError, CampaignError, RunError, ScenarioError) as e:
+    except (EngineFileError, CampaignError, RunError, ScenarioError, AnalysisError) as e:
         print(f"enginesim: {e}", file=sys.stderr)
         return 2
 

@@ -29,6 +29,8 @@ import pandas as pd
 
 from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campaign
 from .catalog import load_engine
+from .ecs.reference import ECSSettings, ReferenceECS
+from .plant import make_params
 from .requirements import judge
 from .results import _git_revision, _versions, _write_atomic, _write_parquet
 from .scenario import BatchShape
@@ -208,12 +210,20 @@ def _done_batches(out: Path) -> dict:
     return done
 
 
+def controller(campaign: Campaign, spec):
+    """The reference ECS with the campaign's [ecs] settings (None: the defaults)."""
+    if campaign.ecs == ECSSettings():
+        return None
+    s = campaign.settings
+    return ReferenceECS(spec, make_params(spec, dt_s=s.dt_s, dtype=s.dtype), s.ecs_period_s, settings=campaign.ecs)
+
+
 def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
     from .driver import simulate
     s = campaign.settings
     scenarios = [e.scenario for e in group]
     kw = dict(dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, record_hz=s.record_hz, mode=mode, devices=devices,
-              dtype=s.dtype, shape=shape)
+              dtype=s.dtype, shape=shape, controller=controller(campaign, spec))
     d = out / "batches" / key
     d.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -3,13 +3,22 @@ import os
 import jax.numpy as jnp
 import pytest
 from hypothesis import settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 
 import enginesim as es
 from enginesim import plant
 
-settings.register_profile("ci", max_examples=40, deadline=None)
-settings.register_profile("nightly", max_examples=400, deadline=None)
-settings.load_profile(os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci"))
+# ENGINESIM_HYPOTHESIS_PROFILE: ci (default; a few dozen examples) or nightly (hundreds);
+# ENGINESIM_HYPOTHESIS_DB: where failing examples are kept between runs (CI can cache it).
+# deadline off: the first example of a shape compiles (seconds).
+_db = os.environ.get("ENGINESIM_HYPOTHESIS_DB")
+_db = {"database": DirectoryBasedExampleDatabase(_db)} if _db else {}
+# ci is derandomized: the same examples on every run, so a red CI is the code's doing;
+# nightly explores new ones each night (and keeps what fails in the database)
+settings.register_profile("ci", max_examples=40, deadline=None, derandomize=True, **_db)
+settings.register_profile("nightly", max_examples=400, deadline=None, **_db)
+PROFILE = os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci")
+settings.load_profile(PROFILE)
 
 
 @pytest.fixture(scope="session")

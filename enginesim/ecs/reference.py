@@ -55,6 +55,8 @@ class ECSSettings:
     Every default is an estimate for the engine class, not a published value."""
     slowdown_frac: float = 0.65        # slowdown speed / rated speed
     detect_s: float = 0.5              # a silent CCM counts as lost after this
+    rail_takeover_s: float | None = None   # the rail backup takes over after this (None:
+                                           # detect_s; inf: never, the fuzzer's planted bug)
     speed_tol_frac: float = 0.02       # speed pickups disagree beyond this x rated speed
     rail_tol_bar: float = 30.0         # rail sensors (main and pilot) disagree beyond this
     disagree_s: float = 0.5            # ... for this long
@@ -105,7 +107,8 @@ class ECSParams:
     rail_ki: jnp.ndarray
     rail_host: jnp.ndarray           # CCM (0-based) hosting the rail pressure controller
     rail_backup: jnp.ndarray         # its backup
-    takeover_s: jnp.ndarray          # detection delay before the backup takes over
+    takeover_s: jnp.ndarray          # detection delay of a silent CCM
+    rail_takeover_s: jnp.ndarray     # ... before the rail backup takes over
     cylinder_ccm: jnp.ndarray        # (C,) 0-based module of each cylinder
     speed_idx: jnp.ndarray           # (2,) sensor indices of the speed pickups
     rail_idx: jnp.ndarray            # (2,) rail pressure sensors
@@ -193,6 +196,7 @@ class ReferenceECS:
             rail_host=jnp.asarray(spec.ccm.fuel_pressure_control_ccm[0] - 1, jnp.int32),
             rail_backup=jnp.asarray(spec.ccm.fuel_pressure_control_ccm[-1] - 1, jnp.int32),
             takeover_s=f(st.detect_s),
+            rail_takeover_s=f(st.detect_s if st.rail_takeover_s is None else st.rail_takeover_s),
             cylinder_ccm=jnp.asarray(np.asarray(spec.ccm.cylinder_ccm) - 1, jnp.int32),
             speed_idx=jnp.asarray(_sensor_indices(spec, "speed_rpm")),
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
@@ -300,7 +304,7 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     # FCV command stays where it was; the backup starts from the held value (bumpless)
     alive = x["ccm_alive"]
     owner, dead_s, running = rail_owner(s.rail_owner, s.rail_host_dead_s, alive[ep.rail_host],
-                                        alive[ep.rail_backup], period, ep.takeover_s)
+                                        alive[ep.rail_backup], period, ep.rail_takeover_s)
     integ0 = jnp.where(owner != s.rail_owner, s.fcv_pct - ep.rail_kp * (rail_set - rail_bar), s.rail_integ)
     fcv_new, integ_new = rail_pi(integ0, rail_bar, rail_set, ep.rail_kp, ep.rail_ki, period)
     fcv = jnp.where(running, fcv_new, s.fcv_pct)

@@ -64,8 +64,8 @@ def test_replay_file_reproduces_the_verdict_and_margin(planted, tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     v = pd.read_parquet(tmp_path / "replay" / "verdicts.parquet")
     assert v.verdict.tolist() == ["fail"]
-    # same program shape or not, a scenario's results do not depend on its batch (driver)
-    assert v.margin.iloc[0] == pytest.approx(report.margin, abs=1e-3)
+    # another batch and padding, same bits: a scenario's results do not depend on its batch
+    assert v.margin.iloc[0] == report.margin
 
 
 def test_fuzz_cli_exit_codes(tmp_path):

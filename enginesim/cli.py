@@ -63,11 +63,25 @@ def _finish(outcome) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .runner import parse_shard, run_campaign
+    from .runner import RunError, parse_shard, run_campaign
     shard = parse_shard(args.shard) if args.shard else None
-    outcome = run_campaign(args.campaign, args.out, shard=shard, resume=args.resume, mode=args.mode,
-                           devices=args.devices, only=tuple(args.only or ()), batch=args.batch,
-                           progress=not args.quiet)
+    client = None
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise RunError("--scheduler: needs Dask distributed (pip install -e '.[cluster]')") from None
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except (OSError, TimeoutError, ValueError) as e:
+            raise RunError(f"--scheduler: cannot reach {args.scheduler}: {e}") from None
+    try:
+        outcome = run_campaign(args.campaign, args.out, shard=shard, resume=args.resume, mode=args.mode,
+                               devices=args.devices, only=tuple(args.only or ()), batch=args.batch,
+                               progress=not args.quiet, client=client)
+    finally:
+        if client is not None:
+            client.close()
     return _finish(outcome)
 
 
@@ -166,6 +180,9 @@ def main(argv=None) -> int:
     r.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only scenarios whose name matches (fnmatch; repeatable): replays one scenario")
     r.add_argument("--batch", type=int, default=128, help="most scenarios simulated at once (default 128)")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the batches on a Dask distributed cluster (tcp://host:8786); OUT must be "
+                        "a path every worker can reach")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(fn=_cmd_run)
     j = sub.add_parser("judge", help="re-judge a results directory (edited requirements, no re-simulation)")

@@ -102,8 +102,8 @@ def _fault_spec(sc) -> str:
 class _Progress:
     """A bar over simulated scenario-seconds: scenarios done, simulated s per s, time left."""
 
-    def __init__(self, total_s, n, enabled):
-        self.bar = None
+    def __init__(self, total_s, n, enabled, shards=0):
+        self.bar, self.shards, self.shards_done = None, shards, 0
         if enabled:
             from tqdm.auto import tqdm
             self.bar = tqdm(total=round(total_s, 1), unit="sim-s", unit_scale=True, dynamic_ncols=True,
@@ -124,7 +124,8 @@ class _Progress:
         if self.bar is not None:
             self.bar.update(self.base - self.last)
             self.last = self.base
-            self.bar.set_postfix_str(f"scenarios {self.done}/{self.n}")
+            self.shards_done += 1
+            self.bar.set_postfix_str(f"scenarios {self.done}/{self.n}, shards {self.shards_done}/{self.shards}")
 
     def close(self):
         if self.bar is not None:
@@ -132,9 +133,12 @@ class _Progress:
 
 
 def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=False, mode=None, devices=None,
-                 only=(), batch=DEFAULT_BATCH, progress=False, on_batch=None) -> Outcome:
+                 only=(), batch=DEFAULT_BATCH, progress=False, on_batch=None, client=None) -> Outcome:
     """Run (the selected part of) a campaign into `out`. `on_batch(key)` is called after
-    each batch is written (tests use it to interrupt a run)."""
+    each batch is written (tests use it to interrupt a run). `client`: a Dask distributed
+    Client; each batch then runs as a task on its workers, which write into `out` (a
+    path every worker can reach), and this process writes the tables, verdicts, JUnit
+    and manifest once every batch is in. Same results as a run on one machine."""
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     out = Path(out)
@@ -160,9 +164,12 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
     for k, spec in specs.items():
         rows = max((len(g) for g in groups if g[0].engine == k), default=1)
         shapes[k] = BatchShape(rows=rows).fit(spec, [e.scenario for e in entries if e.engine == k])
-    bar = _Progress(sum(e.scenario.duration_s for e in todo), len(todo), progress)
+    bar = _Progress(sum(e.scenario.duration_s for e in todo), len(todo), progress, shards=len(groups))
     started = datetime.now(timezone.utc).isoformat()
     try:
+        if client is not None:
+            _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices, bar, on_batch)
+            groups = []
         for group in groups:
             key = _batch_key(campaign, group, specs)
             _run_batch(campaign, out, key, group, specs[group[0].engine], shapes[group[0].engine], mode, devices,
@@ -226,6 +233,10 @@ def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
               dtype=s.dtype, shape=shape, controller=controller(campaign, spec))
     d = out / "batches" / key
     d.mkdir(parents=True, exist_ok=True)
+    # a batch run again (resumed, or re-run on another worker after one died) replaces its
+    # parts: parts are named after the batch's content, so none is ever left twice
+    for part in (out / "timeseries").glob(f"part-{key}-*.parquet"):
+        part.unlink(missing_ok=True)
     t0 = time.perf_counter()
     try:
         res = simulate(spec, scenarios, out=out, out_part=f"part-{key}", progress=progress, **kw)
@@ -251,6 +262,13 @@ def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
                                                "engine": spec.name}).encode())
 
 
+def _error_row(sc, detail: str, stage: str = "crash") -> dict:
+    return {"scenario": sc.name, "duration_s": sc.duration_s, "crank_deg": sc.initial.crank_deg,
+            "speed_rpm": sc.initial.speed_rpm, "seed": sc.seed, "n_faults": len(sc.faults),
+            "tags": ",".join(sc.tags), "status": "error", "failed_t_s": 0.0, "failed_stage": stage,
+            "failed_detail": detail}
+
+
 def _one_by_one(spec, scenarios, out, key, kw):
     from .driver import simulate
     parts, errors = {n: [] for n in TABLES}, {}
@@ -262,13 +280,61 @@ def _one_by_one(spec, scenarios, out, key, kw):
         except Exception as e:   # noqa: BLE001 - reported as the scenario's error
             last = traceback.format_exception_only(e)[-1].strip()
             errors[sc.name] = last
-            row = {"scenario": sc.name, "duration_s": sc.duration_s, "crank_deg": sc.initial.crank_deg,
-                   "speed_rpm": sc.initial.speed_rpm, "seed": sc.seed, "n_faults": len(sc.faults),
-                   "tags": ",".join(sc.tags), "status": "error", "failed_t_s": 0.0, "failed_stage": "crash",
-                   "failed_detail": last}
-            parts["scenarios"].append(pd.DataFrame([row]))
+            parts["scenarios"].append(pd.DataFrame([_error_row(sc, last)]))
     tables = {n: pd.concat(v, ignore_index=True) if v else pd.DataFrame() for n, v in parts.items()}
     return tables, errors
+
+
+# ------------------------------------------------------------------------------ on a cluster
+
+def _cluster_task(campaign, out, key, group, spec, shape, mode, devices) -> str:
+    """One shard (a compiled batch) on a Dask worker: simulate on the worker's local
+    devices and write its outputs straight into the shared results directory. The jitted
+    programs stay in the worker process, so later shards of the same shape reuse them."""
+    from .devices import enable_compilation_cache
+    enable_compilation_cache()
+    _run_batch(campaign, Path(out), key, group, spec, shape, mode, devices, None)
+    return key
+
+
+def _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices, bar, on_batch):
+    """Every batch as a Dask task keyed by its content hash. A worker that dies has its
+    tasks re-run elsewhere by the scheduler; a batch whose task fails (an exception, or
+    workers killed more often than the scheduler allows) is written as errors for its
+    scenarios, and the rest goes on."""
+    from distributed import as_completed
+    futures = {}
+    for group in groups:
+        key = _batch_key(campaign, group, specs)
+        spec = specs[group[0].engine]
+        f = client.submit(_cluster_task, campaign, str(out), key, group, spec, shapes[group[0].engine], mode,
+                          devices, key=f"enginesim-batch-{key}", pure=False)
+        futures[f] = (key, group, spec)
+    for f in as_completed(list(futures)):
+        key, group, spec = futures[f]
+        try:
+            f.result()
+        except Exception as e:   # noqa: BLE001 - the shard's scenarios are reported as errors
+            _error_batch(out, key, group, spec, traceback.format_exception_only(e)[-1].strip())
+        bar.finished(len(group), sum(e.scenario.duration_s for e in group))
+        if on_batch is not None:
+            on_batch(key)
+
+
+def _error_batch(out: Path, key, group, spec, detail: str) -> None:
+    d = out / "batches" / key
+    d.mkdir(parents=True, exist_ok=True)
+    for part in (out / "timeseries").glob(f"part-{key}-*.parquet"):
+        part.unlink(missing_ok=True)
+    sc = pd.DataFrame([_error_row(e.scenario, detail, "cluster") for e in group])
+    sc["engine"], sc["engine_hash"] = spec.name, spec.digest()
+    sc["scenario_hash"] = [scenario_hash(e, spec) for e in group]
+    sc["faults"] = [_fault_spec(e.scenario) for e in group]
+    sc["batch"], sc["batch_size"], sc["wall_s"] = key, len(group), 0.0
+    for name in TABLES:
+        _write_parquet(sc if name == "scenarios" else pd.DataFrame(), d / f"{name}.parquet")
+    _write_atomic(d / "done.json", json.dumps({"scenarios": [e.scenario.name for e in group], "wall_s": 0.0,
+                                               "engine": spec.name, "error": detail}).encode())
 
 
 # ------------------------------------------------------------------------------ finishing

@@ -111,16 +111,16 @@ class Falsifier:
                       if any(r.selects(e.scenario.name, e.scenario.tags) for r in campaign.requirements)]
         if not self.bases:
             raise CampaignError(f"{campaign.source}: no scenario is selected by a requirement: nothing to falsify")
+        self.specs = campaign.engines()
         self.spaces = {}
         for e in self.bases:
             key = (e.engine, e.scenario.duration_s)
             if key not in self.spaces:
-                spec = campaign.engines()[e.engine]
+                spec = self.specs[e.engine]
                 self.spaces[key] = FaultSpace(spec, duration_s=e.scenario.duration_s, max_faults=max_faults,
                                               kinds=kinds, t_min_s=min(t_min_s, e.scenario.duration_s),
                                               t_max_s=max(min(t_min_s, e.scenario.duration_s),
                                                           e.scenario.duration_s - 5.0))
-        self.specs = campaign.engines()
         longest = max(len(e.scenario.commands) for e in self.bases)
         # every space pads to the same shape: one compiled program per engine
         self.shape = next(iter(self.spaces.values())).shape(rows=batch, command_rows=max(8, -(-longest // 8) * 8))

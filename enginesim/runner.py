@@ -169,14 +169,14 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
     try:
         if client is not None:
             _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices, bar, on_batch)
-            groups = []
-        for group in groups:
-            key = _batch_key(campaign, group, specs)
-            _run_batch(campaign, out, key, group, specs[group[0].engine], shapes[group[0].engine], mode, devices,
-                       bar.batch(sum(e.scenario.duration_s for e in group)))
-            bar.finished(len(group), sum(e.scenario.duration_s for e in group))
-            if on_batch is not None:
-                on_batch(key)
+        else:
+            for group in groups:
+                key = _batch_key(campaign, group, specs)
+                _run_batch(campaign, out, key, group, specs[group[0].engine], shapes[group[0].engine], mode,
+                           devices, bar.batch(sum(e.scenario.duration_s for e in group)))
+                bar.finished(len(group), sum(e.scenario.duration_s for e in group))
+                if on_batch is not None:
+                    on_batch(key)
     finally:
         bar.close()
     return finalize(out, campaign, entries, run_info | {"started": started})
@@ -225,6 +225,13 @@ def controller(campaign: Campaign, spec):
     return ReferenceECS(spec, make_params(spec, dt_s=s.dt_s, dtype=s.dtype), s.ecs_period_s, settings=campaign.ecs)
 
 
+def _clear_parts(out: Path, key: str) -> None:
+    """A batch run again (resumed, or re-run on another worker after one died) replaces its
+    timeseries parts: they are named after the batch's content, so none is left twice."""
+    for part in (out / "timeseries").glob(f"part-{key}-*.parquet"):
+        part.unlink(missing_ok=True)
+
+
 def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
     from .driver import simulate
     s = campaign.settings
@@ -233,10 +240,7 @@ def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
               dtype=s.dtype, shape=shape, controller=controller(campaign, spec))
     d = out / "batches" / key
     d.mkdir(parents=True, exist_ok=True)
-    # a batch run again (resumed, or re-run on another worker after one died) replaces its
-    # parts: parts are named after the batch's content, so none is ever left twice
-    for part in (out / "timeseries").glob(f"part-{key}-*.parquet"):
-        part.unlink(missing_ok=True)
+    _clear_parts(out, key)
     t0 = time.perf_counter()
     try:
         res = simulate(spec, scenarios, out=out, out_part=f"part-{key}", progress=progress, **kw)
@@ -324,8 +328,7 @@ def _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices,
 def _error_batch(out: Path, key, group, spec, detail: str) -> None:
     d = out / "batches" / key
     d.mkdir(parents=True, exist_ok=True)
-    for part in (out / "timeseries").glob(f"part-{key}-*.parquet"):
-        part.unlink(missing_ok=True)
+    _clear_parts(out, key)
     sc = pd.DataFrame([_error_row(e.scenario, detail, "cluster") for e in group])
     sc["engine"], sc["engine_hash"] = spec.name, spec.digest()
     sc["scenario_hash"] = [scenario_hash(e, spec) for e in group]

@@ -55,7 +55,7 @@ def plant_frame(params: plant.PlantParams, s: plant.PlantState) -> dict:
     """The recorded plant signals (one scenario), DESIGN.md names."""
     _, vol, g = piston(params, s.crank - params.tdc_angle)
     p = s.mass * params.gas_r * s.temp / vol
-    p_scav, _, _, _ = boundary(params, s.load)
+    p_scav = boundary(params, s.load)[0]
     fb = s.fb_out
     sl = plant.feedback.channel_slices(params.n_cyl)
     return {

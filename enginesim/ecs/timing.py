@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ..plant.fastmath import interp
+
 SOI_LOAD = (0.0, 0.25, 0.5, 0.75, 1.0)
 SOI_ADVANCE_DEG = (0.0, 1.0, 1.5, 1.0, 0.0)     # estimate
 EVO_LATE_DEG = 3.0                              # estimate, at zero load
@@ -19,7 +21,7 @@ EVC_EARLY_DEG = 6.0                             # estimate, at zero load
 def soi_shift_deg(load):
     """Start-of-injection shift (deg, negative = earlier) from the load map."""
     load = jnp.clip(load, 0.0, 1.0)
-    return -jnp.interp(load, jnp.asarray(SOI_LOAD, load.dtype), jnp.asarray(SOI_ADVANCE_DEG, load.dtype))
+    return -interp(load, jnp.asarray(SOI_LOAD, load.dtype), jnp.asarray(SOI_ADVANCE_DEG, load.dtype))
 
 
 def exhaust_shift_deg(load):

@@ -9,27 +9,26 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from . import faults as flt
+from .fastmath import TWO_PI, wrap
 from .faults import FaultTable
 from .inputs import PlantInputs
 from .params import PlantParams
 
-TWO_PI = 2.0 * jnp.pi
-
 
 def window_overlap(start, end, a0, a1):
-    """Measure (rad) of the swept interval [a0, a1] (a1 >= a0, unwrapped) that lies inside
-    the periodic window [start, end) modulo 2 pi. Broadcasts."""
-    width = jnp.mod(end - start, TWO_PI)
-
-    def covered(a):  # measure of the window in [start, a], extended periodically
-        u = a - start
-        return jnp.floor(u / TWO_PI) * width + jnp.minimum(jnp.mod(u, TWO_PI), width)
-
-    return covered(a1) - covered(a0)
+    """Measure (rad) of the swept interval [a0, a1] (0 <= a1 - a0 < 2 pi: a step turns the
+    crank far less) that lies inside the periodic window [start, end) modulo 2 pi.
+    Broadcasts."""
+    width = wrap(end - start)
+    u0 = wrap(a0 - start)                  # the swept interval from the window's start: [u0, u1]
+    u1 = u0 + (a1 - a0)                    # in [0, 4 pi)
+    # measure of the window in [0, u]: once around at most
+    wrapped = width + jnp.minimum(u1 - TWO_PI, width)
+    return jnp.where(u1 >= TWO_PI, wrapped, jnp.minimum(u1, width)) - jnp.minimum(u0, width)
 
 
 def in_window(start, end, a):
-    return jnp.mod(a - start, TWO_PI) < jnp.mod(end - start, TWO_PI)
+    return wrap(a - start) < wrap(end - start)
 
 
 def active_fraction(start, end, a0, dphi):

@@ -23,45 +23,52 @@ def valve_area(params: PlantParams, lift):
 
 class Boundary(NamedTuple):
     """What the cylinders see at one instant: vol, dvdt (m3, m3/s), heat (W), all (C,);
-    cda (C, R) effective areas of the restrictions: scavenge port, exhaust valve, start-air
+    cda, per restriction a (C,) effective area: scavenge port, exhaust valve, start-air
     valve and, on dual-fuel engines, the gas admission valve."""
     vol: jnp.ndarray
     dvdt: jnp.ndarray
-    cda: jnp.ndarray
+    cda: tuple
     heat: jnp.ndarray
 
 
 class Reservoirs(NamedTuple):
-    """The reservoirs behind the R restrictions: p, t, gas constant r (R,) and `one_way`
-    (R,) bool for a non-return valve (no backflow into the reservoir)."""
-    p: jnp.ndarray
-    t: jnp.ndarray
-    r: jnp.ndarray
-    one_way: jnp.ndarray
+    """The reservoirs behind the R restrictions, per restriction: p, t, gas constant r and
+    `one_way` (a Python bool: a non-return valve, no backflow into the reservoir)."""
+    p: tuple
+    t: tuple
+    r: tuple
+    one_way: tuple
 
 
 def rates(params: PlantParams, mass, temp, b: Boundary, res: Reservoirs):
-    """dm/dt, dT/dt (C,), pressure (C,) and the restriction flows (C, R), > 0 inflow.
-
+    """dm/dt, dT/dt (C,), pressure (C,) and the restriction flows (R-tuple of (C,)), > 0
+    inflow. The restrictions are separate (C,) arrays, not a (C, R) one: batched, a
+    (B, C, R) array has R = 3 or 4 as its minor dimension, which XLA's CPU loops vectorise
+    poorly (measured 3x the time per element of the same work on (B, C) arrays).
 
     dT/dt = (Q - p dV/dt + sum_k mdot_k (h_k - u)) / (m c_v), with h_k the upstream enthalpy
     (reservoir for inflow, cylinder for outflow) and mdot_k > 0 into the cylinder; this is
     the paper's equation with the in- and outflow terms written per restriction.
     """
     p = mass * params.gas_r * temp / b.vol
-    mdot = mass_flow(params, b.cda, res.p, res.t, p[:, None], temp[:, None], res.r)   # (C, R)
-    mdot = jnp.where(res.one_way, jnp.maximum(mdot, 0.0), mdot)
     # no restriction moves more in one step than would bring the cylinder to its
     # reservoir's pressure (at the cylinder's V and T): with a large open valve at a small
     # volume (an exhaust valve stuck open near TDC) the flow's time constant falls below
     # dt and an explicit step overshoots, chatters and drives the pressure negative
-    m_eq = jnp.abs(res.p - p[:, None]) * (b.vol / (params.gas_r * temp))[:, None] / params.dt_s
-    mdot = jnp.clip(mdot, -m_eq, m_eq)
-    t_up = jnp.where(mdot > 0.0, res.t, temp[:, None])
-    enthalpy = jnp.sum(mdot * (params.cp * t_up - params.cv * temp[:, None]), axis=-1)
-    dm = jnp.sum(mdot, axis=-1)
+    per_pa = b.vol / (params.gas_r * temp) / params.dt_s
+    dm, enthalpy, flows = 0.0, 0.0, []
+    for cda, p_r, t_r, r_r, one_way in zip(b.cda, res.p, res.t, res.r, res.one_way):
+        mdot = mass_flow(params, cda, p_r, t_r, p, temp, r_r)
+        if one_way:
+            mdot = jnp.maximum(mdot, 0.0)
+        m_eq = jnp.abs(p_r - p) * per_pa
+        mdot = jnp.clip(mdot, -m_eq, m_eq)
+        t_up = jnp.where(mdot > 0.0, t_r, temp)
+        enthalpy = enthalpy + mdot * (params.cp * t_up - params.cv * temp)
+        dm = dm + mdot
+        flows.append(mdot)
     dtemp = (b.heat - p * b.dvdt + enthalpy) / (mass * params.cv)
-    return dm, dtemp, p, mdot
+    return dm, dtemp, p, flows
 
 
 def advance(params: PlantParams, mass, temp, start: Boundary, end: Boundary, res: Reservoirs):
@@ -69,11 +76,11 @@ def advance(params: PlantParams, mass, temp, start: Boundary, end: Boundary, res
     valve areas are known functions of time over the step). Second order because explicit
     Euler at 1 ms moves pmax and IMEP by more than 2 % against 0.1 ms.
     Returns mass, temperature at the end, the pressures at both ends (C,) and the mean
-    restriction flows over the step (C, R)."""
+    restriction flows over the step (R-tuple of (C,))."""
     dt = params.dt_s
     dm0, dT0, p0, f0 = rates(params, mass, temp, start, res)
     dm1, dT1, _, f1 = rates(params, mass + dt * dm0, temp + dt * dT0, end, res)
     m1 = mass + 0.5 * dt * (dm0 + dm1)
     t1 = temp + 0.5 * dt * (dT0 + dT1)
     p1 = m1 * params.gas_r * t1 / end.vol
-    return m1, t1, p0, p1, 0.5 * (f0 + f1)
+    return m1, t1, p0, p1, tuple(0.5 * (a + b) for a, b in zip(f0, f1))

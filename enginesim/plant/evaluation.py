@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .fastmath import wrap
 from .params import PlantParams
 from .state import CycleEval
-
-TWO_PI = 2.0 * jnp.pi
 
 
 def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, fuel, heat,
@@ -16,14 +15,14 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
     """Accumulate one step; latch and restart when a cylinder passes its BDC.
     p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel, heat: (C, 3)."""
     work = ce.work + 0.5 * (ce.p_prev + p1) * (v1 - v0)            # trapezoidal p dV
-    angle = jnp.mod(local0 + dphi + jnp.pi, TWO_PI) - jnp.pi
+    angle = wrap(local0 + dphi + jnp.pi) - jnp.pi
     higher = p1 > ce.pmax
     pmax = jnp.where(higher, p1, ce.pmax)
     pmax_angle = jnp.where(higher, angle, ce.pmax_angle)
     fuel_acc, heat_acc = ce.fuel + fuel, ce.heat + heat
     exh_m, exh_mt = ce.exh_m + exh_out, ce.exh_mt + exh_out * exh_t
-    rel0 = jnp.mod(local0 - jnp.pi, TWO_PI)
-    rel1 = jnp.mod(local0 + dphi - jnp.pi, TWO_PI)
+    rel0 = wrap(local0 - jnp.pi)
+    rel1 = wrap(local0 + dphi - jnp.pi)
     done = (dphi > 0.0) & (rel1 < rel0)
     # The first BDC after the start only starts counting: that cycle began mid-way.
     latch = done & (ce.cycles >= 0)

@@ -42,9 +42,9 @@ def fault_slots(faults=(), n_slots: int = 8, dtype=jnp.float32) -> FaultSlots:
         raise ValueError(f"{len(faults)} faults do not fit in {n_slots} slots")
     rows = list(faults) + [(NONE, -1, np.inf, np.inf, 0.0)] * (n_slots - len(faults))
     cols = list(zip(*rows))
-    return FaultSlots(kind=jnp.asarray(cols[0], jnp.int32), target=jnp.asarray(cols[1], jnp.int32),
-                      t_on=jnp.asarray(cols[2], dtype), t_off=jnp.asarray(cols[3], dtype),
-                      value=jnp.asarray(cols[4], dtype))
+    return FaultSlots(kind=np.asarray(cols[0], np.int32), target=np.asarray(cols[1], np.int32),
+                      t_on=np.asarray(cols[2], dtype), t_off=np.asarray(cols[3], dtype),
+                      value=np.asarray(cols[4], dtype))
 
 
 # what each kind targets: the size of its target space, from the params
@@ -67,17 +67,22 @@ class FaultTable:
     def active(self, t, kind: int):
         """(mask (n,), value (n,)): which targets have an active fault of this kind at time
         t, and its value (0 where none)."""
-        hit = (t >= self.on[kind]) & (t < self.off[kind])                    # (W, n)
-        value = jnp.zeros_like(self.value[kind][0])
-        for w in range(hit.shape[0]):
-            value = jnp.where(hit[w], self.value[kind][w], value)
-        return jnp.any(hit, axis=0), value
+        # a loop over the W windows, not reductions over them: batched, a reduction over
+        # the middle axis of (B, W, n) goes to a library call that costs more than the test
+        on, off, val = self.on[kind], self.off[kind], self.value[kind]
+        mask, value = jnp.zeros(on.shape[1:], bool), jnp.zeros_like(val[0])
+        for w in range(on.shape[0]):
+            hit = (t >= on[w]) & (t < off[w])
+            mask, value = mask | hit, jnp.where(hit, val[w], value)
+        return mask, value
 
     def drift(self, t):
         """(n,) sum over active drift windows of value x (t - t_on)."""
-        k = SENSOR_DRIFT
-        hit = (t >= self.on[k]) & (t < self.off[k])
-        return jnp.sum(jnp.where(hit, self.value[k] * (t - self.on[k]), 0.0), axis=0)
+        on, off, val = self.on[SENSOR_DRIFT], self.off[SENSOR_DRIFT], self.value[SENSOR_DRIFT]
+        total = jnp.zeros_like(val[0])
+        for w in range(on.shape[0]):
+            total = total + jnp.where((t >= on[w]) & (t < off[w]), val[w] * (t - on[w]), 0.0)
+        return total
 
 
 def target_counts(params) -> dict:
@@ -108,5 +113,5 @@ def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32) -> 
         w = used.get((kind, target), 0)
         used[kind, target] = w + 1
         on[kind][w, target], off[kind][w, target], value[kind][w, target] = t_on, t_off, v
-    cast = lambda d: {k: jnp.asarray(a, dtype) for k, a in d.items()}
+    cast = lambda d: {k: np.asarray(a, dtype) for k, a in d.items()}
     return FaultTable(on=cast(on), off=cast(off), value=cast(value))

@@ -7,9 +7,9 @@ import math
 
 import jax.numpy as jnp
 
+from .fastmath import TWO_PI, wrap
 from .params import InjectorParams, RailParams
 
-TWO_PI = 2.0 * jnp.pi
 IDLE = 1e3   # elapsed time (s) that marks an injector with no pulse running
 LATE_RAD = 10.0 * math.pi / 180.0   # a start angle moved this far behind the crank still fires
 
@@ -75,7 +75,7 @@ def injector_step(ip: InjectorParams, p_rail, elapsed, soi, dur, local0, dphi, d
     nothing (closed) or its fully open flow (open).
     Returns (elapsed after the step, volume this step (m3))."""
     t, v = map_points(ip, p_rail)
-    ahead = jnp.mod(soi - local0, TWO_PI)
+    ahead = wrap(soi - local0)
     start = alive & (dphi > 0.0) & (ahead < dphi)
     # the ECS moves the start angle with the load each period: when it moves earlier past
     # the crank between two steps, the crank never passes it and the cylinder would skip

@@ -61,8 +61,8 @@ def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, fau
     pick = lambda xs: np.asarray(xs)[groups]
     noise = [s.noise * noise_scale for s, _ in spec.sensor_channels()]
     return ScenarioParams(
-        seed=jnp.asarray(np.uint32(seed % 2 ** 32)), fb_delay=jnp.asarray(pick(delay), jnp.int32),
-        fb_rise=jnp.asarray(pick(rise), dtype), fb_fall=jnp.asarray(pick(fall), dtype),
-        fb_step=jnp.asarray(pick(step), dtype), sensor_noise=jnp.asarray(noise, dtype),
+        seed=np.asarray(np.uint32(seed % 2 ** 32)), fb_delay=np.asarray(pick(delay), np.int32),
+        fb_rise=np.asarray(pick(rise), dtype), fb_fall=np.asarray(pick(fall), dtype),
+        fb_step=np.asarray(pick(step), dtype), sensor_noise=np.asarray(noise, dtype),
         faults=fault_slots(faults, n_slots, dtype),
         table=fault_table(faults, target_counts(params), n_windows, dtype))

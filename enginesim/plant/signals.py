@@ -22,7 +22,7 @@ def signals(params: PlantParams, state: PlantState) -> dict[str, np.ndarray]:
     phi = np.asarray(state.crank)[..., None] - params.tdc_angle
     _, vol, g = piston(params, phi)
     p = np.asarray(state.mass) * np.asarray(params.gas_r) * np.asarray(state.temp) / np.asarray(vol)
-    p_scav, _, p_exh, _ = boundary(params, np.asarray(state.load))
+    p_scav, _, p_exh, _, _ = boundary(params, np.asarray(state.load))
     out = {
         "t_s": np.asarray(state.step) * float(params.dt_s),
         "crank_deg": np.asarray(state.crank) / DEG,

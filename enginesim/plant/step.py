@@ -9,9 +9,10 @@ from . import fuel, gas
 from .actuation import actuate
 from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
+from .fastmath import TWO_PI
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
-from .kinematics import piston
+from .kinematics import pistons_at
 from .mechanics import advance_speed, induced_torque
 from .params import BAR, PlantParams
 from .receivers import boundary, lag_load
@@ -19,7 +20,6 @@ from .scenario import ScenarioParams
 from .sensors import sense
 from .state import PlantState
 
-TWO_PI = 2.0 * jnp.pi
 
 
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs) -> PlantState:
@@ -30,7 +30,6 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     # over the same two ends, so gas work and shaft work agree.
     dphi = state.omega * dt
     local0 = state.crank - params.tdc_angle
-    local1 = local0 + dphi
 
     # 1. actuation
     act = actuate(params, inputs, scen.table, t, local0, dphi, state.ev_lift, state.gav_pos)
@@ -41,15 +40,19 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
                                       act.inj_stuck, act.inj_stuck_value)
     n_rel = state.omega / params.rated_omega
     v_in = jnp.sum(fuel.pump_flow(params.rail, n_rel, act.fcv_pct))
-    rail_p, relief = fuel.rail_step(params.rail, state.rail_p, v_in, jnp.sum(inj_v) / dt, dt)
+    # the rail's draw from the per-cylinder masses: XLA recomputes the injector curves
+    # inside every reduction that reads them (and folds a sum of sums into one reduction of
+    # inj_v), so only one reduction reads inj_v
     main_kg = jnp.sum(inj_v, axis=1) * params.rail.density
+    rail_p, relief = fuel.rail_step(params.rail, state.rail_p, v_in, jnp.sum(main_kg) / (params.rail.density * dt), dt)
     if params.pilot_rail is not None:
         pil_e, pil_v = fuel.injector_step(params.pilot_inj, state.pilot_p, state.pil_elapsed, inputs.pil_soi,
                                           inputs.pil_dur, local0[:, None], dphi, dt, act.pil_ok,
                                           act.pil_stuck, act.pil_stuck_value)
         pv_in = jnp.sum(fuel.pump_flow(params.pilot_rail, 1.0, act.pilot_fcv_pct))   # electric pump
-        pilot_p, p_relief = fuel.rail_step(params.pilot_rail, state.pilot_p, pv_in, jnp.sum(pil_v) / dt, dt)
         pilot_kg = jnp.sum(pil_v, axis=1) * params.pilot_rail.density
+        pilot_p, p_relief = fuel.rail_step(params.pilot_rail, state.pilot_p, pv_in,
+                                           jnp.sum(pilot_kg) / (params.pilot_rail.density * dt), dt)
     else:
         pil_e, pilot_p, p_relief = state.pil_elapsed, state.pilot_p, jnp.zeros_like(relief)
         pilot_kg = jnp.zeros_like(main_kg)
@@ -74,22 +77,18 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     heat1 = state.heat_rate + params.hr_alpha * (fuel_kg * params.lhvs / dt - state.heat_rate)
 
     # 3. cylinders
-    p_scav, t_scav, p_exh, t_exh = boundary(params, state.load)
-    x0, v0, g0 = piston(params, local0)
-    x1, v1, g1 = piston(params, local1)
+    p_scav, t_scav, p_exh, t_exh, tc_rpm = boundary(params, state.load)
+    x0, v0, g0 = pistons_at(params, state.crank)
+    x1, v1, g1 = pistons_at(params, state.crank + dphi)
     sa_cda = params.sa_cda * act.sa_open
-    res_p, res_t, res_r = [p_scav, p_exh, params.sa_p], [t_scav, t_exh, params.sa_t], [params.gas_r] * 3
-    one_way = [False, False, False]
+    res = Reservoirs((p_scav, p_exh, params.sa_p), (t_scav, t_exh, params.sa_t), (params.gas_r,) * 3,
+                     (False, False, False))
     if params.gas is not None:
-        res_p.append(gas_p), res_t.append(params.gas.supply_t), res_r.append(params.gas.gas_r)
-        one_way.append(True)
-    res = Reservoirs(jnp.stack(res_p), jnp.stack(res_t), jnp.stack(res_r), jnp.asarray(one_way))
+        res = Reservoirs(*(a + (b,) for a, b in zip(res, (gas_p, params.gas.supply_t, params.gas.gas_r, True))))
 
     def areas(x, lift, gav):
-        cols = [port_area(params, x), valve_area(params, lift), sa_cda]
-        if params.gas is not None:
-            cols.append(params.gas.cda * gav)
-        return jnp.stack(cols, -1)
+        cols = (port_area(params, x), valve_area(params, lift), sa_cda)
+        return cols + (params.gas.cda * gav,) if params.gas is not None else cols
 
     heat0_w, heat1_w = jnp.sum(state.heat_rate, axis=1), jnp.sum(heat1, axis=1)
     b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), heat0_w)
@@ -97,8 +96,8 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     mass1, temp1, p0, p1, flows = advance(params, state.mass, state.temp, b0, b1, res)
     if params.gas is not None:
         # trapped fuel gas: admitted (times its quality), carried out with the outflow
-        out_frac = jnp.sum(jnp.maximum(-flows, 0.0), axis=1) * dt / state.mass
-        unburnt = jnp.maximum(unburnt * (1.0 - out_frac) + flows[:, 3] * quality * dt, 0.0)
+        out_frac = sum(jnp.maximum(-f, 0.0) for f in flows) * dt / state.mass
+        unburnt = jnp.maximum(unburnt * (1.0 - out_frac) + flows[3] * quality * dt, 0.0)
 
     # 4. mechanics
     m_ind = 0.5 * (induced_torque(params, p0, p_scav, g0) + induced_torque(params, p1, p_scav, g1))
@@ -115,7 +114,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     raw = jnp.concatenate([
         act.lift1 / params.ev_max_lift * 100.0, act.gav1 * 100.0, act.lube * params.lube_peak,
         jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
-                   p_exh / BAR, jnp.interp(state.load, params.rec_load, params.tc_table)]),
+                   p_exh / BAR, tc_rpm]),
         state.cycle.last_exh_t - 273.15])
     ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw)
 
@@ -132,7 +131,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     p_meas = sensed[params.p_cyl_sensor] * BAR
     heat_j = 0.5 * (state.heat_rate + heat1) * dt
     cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
-                         jnp.maximum(-flows[:, 1], 0.0) * dt, state.temp)
+                         jnp.maximum(-flows[1], 0.0) * dt, state.temp)
 
     return PlantState(
         step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,

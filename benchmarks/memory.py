@@ -3,7 +3,9 @@
     python benchmarks/memory.py [--batch 512] [--seconds 600] [--record-hz 10] [--engine x62df]
 
 Run it at two horizons (e.g. 60 and 600 s) in separate processes: with streaming, the peak
-RSS should not grow with the horizon (the chunked scan holds one chunk of records).
+RSS should not grow with the horizon (the chunked scan holds one chunk of records; the
+cycles are held as compact float32 blocks and written a group of scenarios at a time).
+Times the run and `Results.write` of the whole results directory.
 """
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import json
 import resource
 import tempfile
 import time
+
+import pyarrow.parquet as pq
 
 import enginesim as es
 
@@ -30,8 +34,9 @@ def main():
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
         res = es.simulate(spec, sc, record_hz=a.record_hz, out=out)
+        res.write(out)        # the whole results directory, as a campaign run leaves it
         wall = time.perf_counter() - t
-        rows = len(res.cycles())
+        rows = pq.ParquetFile(f"{out}/cycles.parquet").metadata.num_rows
     print(json.dumps(dict(engine=a.engine, batch=a.batch, seconds=a.seconds, record_hz=a.record_hz,
                           wall_s=round(wall, 1), cycles=rows,
                           peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))))

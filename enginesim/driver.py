@@ -417,16 +417,18 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
 
 
 class CycleCollector:
-    """Host side of the cycle ring: after each chunk, the cycles each cylinder completed
-    in it are read from their slots into one preallocated array per batch, indexed by
-    cycle number (grown by doubling: memory is 4 values per cylinder and cycle, not a
-    Python object each); a cycle's row is complete once every cylinder has it."""
+    """Host side of the cycle ring. After each chunk the cycles each cylinder completed in
+    it are read from their slots into a window of pending rows per scenario (indexed by
+    cycle number); rows that every cylinder has completed leave the window as compact
+    float32 blocks. Memory is then 4 values per cylinder and cycle, exactly, and the window
+    holds only the last chunk's cycles, however long the horizon."""
 
     def __init__(self, n_real, n_cyl, n_slots, counts, dtype=np.float32):
         self.n_real, self.n_cyl, self.n_slots = n_real, n_cyl, n_slots
         self.counts = np.asarray(counts)[:n_real].astype(np.int64)
-        self.base = self.counts.min(axis=1) + 1 if n_real else np.zeros(0, np.int64)  # first new cycle
-        self.values = np.full((n_real, 64, n_cyl, 4), np.nan, dtype)
+        self.base = self.counts.min(axis=1) + 1 if n_real else np.zeros(0, np.int64)  # first pending cycle
+        self.values = np.full((n_real, n_slots + 8, n_cyl, 4), np.nan, dtype)
+        self.blocks = [[] for _ in range(n_real)]      # per scenario: (cycle numbers, values) blocks
 
     def take(self, ring, counts):
         ring, counts = np.asarray(ring)[:self.n_real], np.asarray(counts)[:self.n_real].astype(np.int64)
@@ -450,13 +452,30 @@ class CycleCollector:
             grown[:, :self.values.shape[1]] = self.values
             self.values = grown
         self.values[b, row, j] = ring[b, n % self.n_slots, j]
+        self._flush()
+
+    def _flush(self):
+        """Move each scenario's leading complete rows out of the window."""
+        complete = np.all(np.isfinite(self.values[:, :, :, 3]), axis=2)            # (B, W)
+        lead = np.argmin(np.c_[complete, np.zeros((self.n_real, 1), bool)], axis=1)  # first pending row
+        for b in np.flatnonzero(lead):
+            self.blocks[b].append((self.base[b] + np.arange(lead[b]), self.values[b, :lead[b]].copy()))
+        w = self.values.shape[1]
+        src = np.arange(w)[None, :] + lead[:, None]                                   # shift left by lead
+        shifted = np.take_along_axis(self.values, np.minimum(src, w - 1)[:, :, None, None], axis=1)
+        shifted[src >= w] = np.nan
+        self.values = shifted
+        self.base = self.base + lead
 
     def rows(self):
-        """Per scenario: (cycle numbers (N,), values (N, C, 4)) of the complete cycles."""
+        """Per scenario: (cycle numbers (N,), values (N, C, 4)) of the complete cycles, with
+        those still in the window behind one a cylinder never completed (cycles lost above
+        1.5x rated speed)."""
         out = []
-        for b in range(self.n_real):
+        for b, blocks in enumerate(self.blocks):
             done = np.flatnonzero(np.all(np.isfinite(self.values[b, :, :, 3]), axis=1))
-            out.append((self.base[b] + done, self.values[b, done].astype(np.float64)))
+            blocks = blocks + [(self.base[b] + done, self.values[b, done])]
+            out.append(tuple(np.concatenate(x) for x in zip(*blocks)))
         return out
 
 

@@ -5,6 +5,7 @@ a rename); `manifest.json` goes last, so a directory with a manifest is complete
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -78,7 +79,10 @@ class _Tables:
                 part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
                 _write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
         for name in ("scenarios", "cycles", "events", "crank"):
-            _write_parquet(self._table(name), out / f"{name}.parquet")
+            # the cycles table of a long run is written a group of scenarios at a time
+            parts = getattr(self, f"_{name}_parts", None)
+            _write_parquet(parts() if parts and name not in self._cache else self._table(name),
+                           out / f"{name}.parquet")
         _write_atomic(out / "manifest.json", json.dumps(self.manifest(), indent=2, default=str).encode())
         return out
 
@@ -89,18 +93,28 @@ def _write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _write_parquet(df: pd.DataFrame, path: Path) -> None:
+def _write_parquet(df, path: Path) -> None:
     """Atomically, with each column's unit in its field metadata and all of them, with the
-    table's name, in the schema metadata (key "enginesim")."""
-    table = pa.Table.from_pandas(df, preserve_index=False)
+    table's name, in the schema metadata (key "enginesim"). `df`: a DataFrame, or an
+    iterable of DataFrames with the same columns written one row group each (memory then
+    holds one of them at a time)."""
+    frames = iter([df] if isinstance(df, pd.DataFrame) else df)
+    first = next(frames)
+    schema = _schema(pa.Table.from_pandas(first, preserve_index=False), path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with pq.ParquetWriter(tmp, schema) as w:
+        for frame in itertools.chain([first], frames):
+            w.write_table(pa.Table.from_pandas(frame, preserve_index=False).cast(schema))
+    os.replace(tmp, path)
+
+
+def _schema(table: pa.Table, path: Path) -> pa.Schema:
     units = {c: unit_of(c) for c in table.column_names}
     schema = pa.schema([f.with_metadata({"unit": units[f.name]}) if units[f.name] else f for f in table.schema],
                        metadata={**(table.schema.metadata or {}),
                                  b"enginesim": json.dumps({"table": "timeseries" if path.parent.name == "timeseries" else path.stem,
                                                            "units": {k: v for k, v in units.items() if v}}).encode()})
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table.cast(schema), tmp)
-    os.replace(tmp, path)
+    return schema
 
 
 def _git_revision() -> str | None:
@@ -267,11 +281,21 @@ class Results(_Tables):
         return self.sink.timeseries()
 
     def _build_cycles(self):
+        return pd.concat(list(self._cycles_parts()), ignore_index=True)
+
+    def _cycles_parts(self):
+        """The cycles table in row groups of SCENARIOS_PER_FILE scenarios."""
+        for k in range(0, max(len(self.names), 1), SCENARIOS_PER_FILE):
+            yield self._cycle_frame(range(k, min(k + SCENARIOS_PER_FILE, len(self.names))))
+
+    def _cycle_frame(self, scenarios):
         cols = ["scenario", "cycle", "t_s"] + [f"{k}_{j + 1}" for k in ("pmax_bar", "pmax_deg", "imep_bar")
                                                for j in range(self.spec.n_cyl)]
-        frames = []
-        for b, name in enumerate(self.names):
+        frames = [] if len(scenarios) else [pd.DataFrame(columns=cols)]
+        for b in scenarios:
+            name = self.names[b]
             ns, v = self.cycle_rows[b]
+            v = v.astype(np.float64)
             t = v[:, :, 3].max(axis=1) if len(ns) else np.zeros(0)    # when the last cylinder completed it
             keep = t <= self._end(b) + 1e-9
             data = {"scenario": name, "cycle": ns[keep], "t_s": t[keep]}

@@ -207,15 +207,19 @@ def test_cycles_do_not_depend_on_the_record_rate(fused):
 
 def test_streamed_timeseries_equals_the_in_memory_one(fused, tmp_path):
     """With `out`, each chunk's rows go to a Parquet part at once (1 s chunks: 3 parts);
-    the tables equal those of the run kept in memory, and write() completes the directory."""
+    the tables equal those of the run kept in memory (the cycles, which leave the
+    collector chunk by chunk, too), and write() completes the directory, the cycles table
+    written a group of scenarios at a time, equal to cycles()."""
     out = tmp_path / "streamed"
     res = es.simulate("x62df", mixed(), windows=[WIN], out=out, chunk_s=1.0)
     assert len(list((out / "timeseries").glob("part-*.parquet"))) == 3
     pd.testing.assert_frame_equal(res.timeseries(), fused.timeseries())
     pd.testing.assert_frame_equal(res.events(), fused.events())
-    res.write(out)
+    res.write(out)            # before cycles(): the table is written from the collector's blocks
+    pd.testing.assert_frame_equal(res.cycles(), fused.cycles())
     back = es.open_results(out)
     pd.testing.assert_frame_equal(back.timeseries(), fused.timeseries(), check_dtype=False)
+    pd.testing.assert_frame_equal(back.cycles(), fused.cycles(), check_dtype=False)
     assert back.manifest()["scenarios"] == 4
 
 

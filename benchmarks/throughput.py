@@ -7,7 +7,9 @@ the brax / MJX speed tests: one JSON line per configuration.
 
 Per configuration: engine, batch, dt, mode (fused/host), devices (count and kind), dtype,
 steps, compile seconds (first call minus a repeat call of the same shape), run seconds,
-scenario-steps/s, aggregate real-time factor (simulated s x scenarios / wall s), us per
+scenario-steps/s, aggregate real-time factor (simulated s x scenarios / wall s), the steady
+scenario-steps/s of a long run (a call with twice the horizon, minus the first) and the
+fixed cost of a call that leaves (batch packing, transfers, tables), us per
 step, peak RSS, XLA's flop count per scenario-step (compiled cost analysis of the batched
 plant step plus the controller's share per step) and the achieved GFLOP/s beside a
 roofline probe (a large fused elementwise kernel on the same devices) measured in the
@@ -94,12 +96,18 @@ def measure(engine, batch, mode, devices, dtype, seconds, dt_s, ecs_period_s, ro
     res = es.simulate(spec, sc, **kw)
     run_s = time.perf_counter() - t
     steps = round(seconds / dt_s)
+    # twice the horizon through the same compiled chunk: the extra time is the steady rate,
+    # without the call's fixed cost (batch packing, transfers, tables)
+    t = time.perf_counter()
+    es.simulate(spec, scenarios(spec, batch, 2 * seconds), **kw)
+    marginal = steps * batch / max(time.perf_counter() - t - run_s, 1e-9)
     flops = flops_per_step(spec, batch, dtype, ecs_period_s)
     sps = steps * batch / run_s
     failed = int((res.scenarios().status == "failed").sum())
     return dict(engine=engine, batch=batch, dt_s=dt_s, mode=mode, devices=len(devs), device_kind=devs[0].device_kind,
                 dtype=dtype, steps=steps, compile_s=round(max(first - run_s, 0.0), 2), run_s=round(run_s, 3),
                 scenario_steps_per_s=round(sps), realtime_factor=round(sps * dt_s, 1),
+                steady_steps_per_s=round(marginal), fixed_s=round(max(run_s - steps * batch / marginal, 0.0), 3),
                 us_per_step=round(run_s / steps * 1e6, 1),
                 peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
                 flops_per_scenario_step=round(flops), gflops=round(flops * sps / 1e9, 2),

@@ -84,18 +84,21 @@ def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(cluster, referen
     killed = {}
 
     def kill_one():
-        # once a shard runs on a worker, kill that worker's process (its nanny restarts it)
+        # once a shard runs on a worker, kill that worker's process (its nanny restarts it),
+        # if that shard is still running a moment later: a warm worker runs one of these
+        # shards in well under a second, so a fixed wait into the shard could land after it
         deadline = time.time() + 120
         while time.time() < deadline and not killed:
-            busy = {w: ks for w, ks in client.processing().items() if ks}
+            busy = {w: set(ks) for w, ks in client.processing().items() if ks}
             if busy:
                 worker, keys = next(iter(busy.items()))
-                time.sleep(1.0)    # into the shard
                 pid = client.run(os.getpid, workers=[worker])[worker]
-                killed["keys"] = client.processing().get(worker, ())
-                os.kill(pid, signal.SIGKILL)          # as the OOM killer would
-                killed["worker"] = worker
-            time.sleep(0.1)
+                time.sleep(0.1)    # into the shard
+                still = keys & set(client.processing().get(worker, ()))
+                if still:
+                    os.kill(pid, signal.SIGKILL)          # as the OOM killer would
+                    killed["keys"], killed["worker"] = still, worker
+            time.sleep(0.02)
 
     t = threading.Thread(target=kill_one)
     t.start()

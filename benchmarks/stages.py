@@ -1,14 +1,15 @@
 """Where the time of a fused `es.simulate` run goes, per source module (the pipeline
 stages of the plant, the reference ECS, the driver), from the JAX profiler.
 
-    python benchmarks/stages.py [--engine x62df] [--batch 256] [--seconds 1] [--top 15]
+    python benchmarks/stages.py [--engine x62df] [--batch 256] [--seconds 1] [--top 15] [--ops]
 
 The run is traced with `jax.profiler` (one event per XLA CPU thunk, with its module and
 op) and the optimised HLO of every program is dumped; each thunk's self time (its own
 time less that of thunks nested in it, such as a while loop's body) is split over the
 source lines of the operations it holds, by the HLO's stack-frame table, and summed per
-enginesim module. Prints one JSON line: total thunk time per scenario-step and the share
-per module, then the top ops with their source lines.
+enginesim module. Prints one JSON line: total thunk time per scenario-step (summed over
+the threads that run thunks concurrently, so it can exceed the wall time) and the share
+per module, then the top source lines (`--ops`: the top HLO ops too).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import gzip
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 
@@ -65,7 +67,8 @@ class Module:
                     m = re.search(r"file_location_id=(\d+) parent_frame_id=(\d+)", rest)
                     frames[int(key)] = (int(m.group(1)), int(m.group(2)))
                 continue
-            section = None if head and not re.match(r"^\d+ ", head) else section
+            if head:
+                section = None
             m = COMP.match(line)
             if m and "=" not in line.split("(")[0]:
                 current = m.group(1)
@@ -109,6 +112,7 @@ def main():
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--top", type=int, default=15)
+    ap.add_argument("--ops", action="store_true", help="also the top HLO ops with their source lines")
     a = ap.parse_args()
     spec = es.load_engine(a.engine)
     scen = scenarios(spec, a.batch, a.seconds)
@@ -123,8 +127,10 @@ def main():
 
     modules = {}
     for path in glob.glob(f"{DUMP}/*after_optimizations.txt"):
-        name = re.sub(r"^module_\d+\.", "", os.path.basename(path)).split(".cpu_after")[0].split(".")[0]
+        name = re.sub(r"^module_\d+\.", "", os.path.basename(path)).split(".cpu_after")[0]
         modules[name] = Module(open(path).read())
+    for d in (trace_dir, DUMP):       # the dump holds object files too: hundreds of MB
+        shutil.rmtree(d, ignore_errors=True)
 
     # self time per thunk: subtract the events nested inside it on the same thread
     per_op = collections.Counter()
@@ -159,7 +165,7 @@ def main():
                           share={k: round(v / total, 3) for k, v in per_file.most_common()})))
     for (path, line), us in per_line.most_common(a.top):
         print(f"{us / total:6.1%}  {path}:{line}")
-    if os.environ.get("STAGES_OPS"):
+    if a.ops:
         for (mod, op), us in per_op.most_common(a.top):
             m = modules.get(mod)
             print(f"{us / total:6.1%}  {mod} {op} {sorted(set(m.sources(op)))[:4] if m else ''}")

@@ -80,9 +80,8 @@ class _Tables:
                 _write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
         for name in ("scenarios", "cycles", "events", "crank"):
             # the cycles table of a long run is written a group of scenarios at a time
-            parts = getattr(self, f"_{name}_parts", None)
-            _write_parquet(parts() if parts and name not in self._cache else self._table(name),
-                           out / f"{name}.parquet")
+            streamed = name == "cycles" and hasattr(self, "_cycles_parts") and name not in self._cache
+            _write_parquet(self._cycles_parts() if streamed else self._table(name), out / f"{name}.parquet")
         _write_atomic(out / "manifest.json", json.dumps(self.manifest(), indent=2, default=str).encode())
         return out
 

@@ -31,7 +31,6 @@ def interp_weights(x, xp):
 
 
 def interp(x, xp, fp):
-    """jnp.interp(x, xp, fp) by `interp_weights`; fp (K,) or (K, M) for M tables at once."""
-    w = interp_weights(x, xp)
-    # a sum of products, not a dot: XLA would hand a (B, K) x (K, M) dot to a matmul library
-    return jnp.sum(w * fp, -1) if fp.ndim == 1 else jnp.sum(w[..., None] * fp, -2)
+    """jnp.interp(x, xp, fp) by `interp_weights` (a sum of products, not a dot, which XLA
+    would hand to a matmul library)."""
+    return jnp.sum(interp_weights(x, xp) * fp, -1)

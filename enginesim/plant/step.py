@@ -21,7 +21,6 @@ from .sensors import sense
 from .state import PlantState
 
 
-
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs) -> PlantState:
     dt = params.dt_s
     t = state.step.astype(dt.dtype) * dt

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from . import faults as flt
-from .fastmath import TWO_PI, wrap
+from .fastmath import TWO_PI, take, wrap
 from .faults import FaultTable
 from .inputs import PlantInputs
 from .params import PlantParams
@@ -96,7 +96,7 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, loc
     short_c, _ = faults.active(t, flt.ACT_SHORT_CIRCUIT)
     intact = ~(open_c | short_c)
     diag = jnp.where(open_c, 1.0, jnp.where(short_c, 2.0, 0.0)).astype(stuck_v.dtype)
-    cyl_alive = alive_ccm[params.cylinder_ccm]                                  # (C,)
+    cyl_alive = take(alive_ccm, params.cylinder_ccm)                                  # (C,)
     c = params.n_cyl
 
     def per_cyl(name, n_per):
@@ -130,7 +130,7 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, loc
     sa_f = window("start_air", inputs.sa_open, inputs.sa_close, inputs.sa_enable)
     lube_f = window("lube", inputs.lube_open, inputs.lube_close, inputs.lube_enable)
     # FCV: a dead CCM or a broken wire leaves the valve closed (no delivery); stuck holds it.
-    fcv_ok = alive_ccm[params.pump_ccm] & _group(params, "fcv", intact)
+    fcv_ok = take(alive_ccm, params.pump_ccm) & _group(params, "fcv", intact)
     failed, _ = faults.active(t, flt.PUMP_FAILURE)
     fcv = jnp.where(fcv_ok, inputs.fcv_pct, 0.0)
     fcv = jnp.where(_group(params, "fcv", stuck), 100.0 * _group(params, "fcv", stuck_v), fcv)

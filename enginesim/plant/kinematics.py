@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .fastmath import sincos
 from .params import PlantParams
 
 
@@ -30,6 +31,6 @@ def pistons_at(params: PlantParams, crank):
     """`piston` of every cylinder at shaft angle crank (scalar, rad): the sine and cosine of
     the shaft angle turned by each cylinder's TDC offset, so one sin/cos pair per engine
     serves all C cylinders (the step's costliest functions, at both ends of every step)."""
-    s, c = jnp.sin(crank), jnp.cos(crank)
-    st, ct = jnp.sin(params.tdc_angle), jnp.cos(params.tdc_angle)
+    s, c = sincos(crank)
+    st, ct = sincos(params.tdc_angle)
     return piston_sc(params, s * ct - c * st, c * ct + s * st)

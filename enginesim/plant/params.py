@@ -63,7 +63,7 @@ class GasParams:
 
 
 @pytree_dataclass(static=("n_cyl", "n_inj", "n_pilot", "n_pumps", "n_ccm", "n_act", "ring", "act_layout",
-                          "sensor_names"))
+                          "sensor_names", "cylinder_ccm", "pump_ccm", "servo_ccm", "sensor_src", "p_cyl_sensor"))
 class PlantParams:
     """All lengths m, areas m2, volumes m3, pressures Pa, temperatures K, angles rad.
 
@@ -135,20 +135,20 @@ class PlantParams:
     lhvs: jnp.ndarray               # (3,) J/kg
     rated_omega: jnp.ndarray
     # control modules (0-based)
-    cylinder_ccm: jnp.ndarray       # (C,) int32
-    pump_ccm: jnp.ndarray           # (P,) int32
-    servo_ccm: jnp.ndarray          # (n,) int32
+    cylinder_ccm: tuple             # (C,) 0-based CCM of each cylinder (static: see fastmath.take)
+    pump_ccm: tuple                 # (P,)
+    servo_ccm: tuple                # (n,)
     # feedback
     lube_peak: jnp.ndarray          # bar
     servo_bar: jnp.ndarray
     tc_table: jnp.ndarray           # (K,) rpm
     # sensors
-    sensor_src: jnp.ndarray         # (S,) int32 index into the signal bank
+    sensor_src: tuple               # (S,) index into the signal bank
     sensor_min: jnp.ndarray         # (S,) reading at 0 mA (loop saturation, a lost sensor)
     sensor_max: jnp.ndarray         # (S,) reading at 24 mA
     valid_lo: jnp.ndarray           # (S,) readings outside 3.8-20.5 mA are flagged invalid
     valid_hi: jnp.ndarray
-    p_cyl_sensor: jnp.ndarray       # (C,) int32 sensor index of each cylinder pressure
+    p_cyl_sensor: tuple             # (C,) sensor index of each cylinder pressure
 
 
 def flow_function(pr, kappa):
@@ -225,7 +225,6 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         rec_alpha=1.0 - math.exp(-dt_s / rec.response_time_s),
     )
     f = lambda v: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
-    i32 = lambda v: jnp.asarray(np.asarray(v), dtype=jnp.int32)
     fp = spec.fuel_pumps
     displacement = math.pi / 4 * (fp.plunger_diameter_mm / 1e3) ** 2 * fp.effective_stroke_mm / 1e3
     main_vmax = fp.plungers * fp.strokes_per_rev * displacement * spec.engine.rated_speed_rpm / 60.0
@@ -265,13 +264,13 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         lhvs=f([cm.lhv_diesel_mj_per_kg * 1e6, cm.lhv_diesel_mj_per_kg * 1e6,
                 (gas.lhv_mj_per_kg if gas else 0.0) * 1e6]),
         rated_omega=f(spec.engine.rated_speed_rpm * RPM),
-        cylinder_ccm=i32(np.asarray(spec.ccm.cylinder_ccm) - 1),
-        pump_ccm=i32(np.asarray(spec.ccm.fuel_pump_fcv_ccm) - 1),
-        servo_ccm=i32(np.asarray(spec.ccm.servo_oil_control_ccm) - 1),
+        cylinder_ccm=tuple(int(k) - 1 for k in spec.ccm.cylinder_ccm),
+        pump_ccm=tuple(int(k) - 1 for k in spec.ccm.fuel_pump_fcv_ccm),
+        servo_ccm=tuple(int(k) - 1 for k in spec.ccm.servo_oil_control_ccm),
         lube_peak=f(fb.lube_peak_bar),
         servo_bar=f(fb.servo_oil_bar), tc_table=f(fb.tc_speed_rpm),
-        sensor_src=i32(src), sensor_min=f(lo - 0.25 * span), sensor_max=f(lo + 1.25 * span),
-        valid_lo=f(lo - 0.0125 * span), valid_hi=f(lo + 1.03125 * span), p_cyl_sensor=i32(pcyl),
+        sensor_src=tuple(int(i) for i in src), sensor_min=f(lo - 0.25 * span), sensor_max=f(lo + 1.25 * span),
+        valid_lo=f(lo - 0.0125 * span), valid_hi=f(lo + 1.03125 * span), p_cyl_sensor=tuple(int(i) for i in pcyl),
     )
 
 

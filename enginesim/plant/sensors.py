@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import faults as flt
+from .fastmath import take
 from .params import PlantParams
 from .scenario import ScenarioParams
 
@@ -38,8 +39,8 @@ def sense(params: PlantParams, scen: ScenarioParams, t, step, bank, held):
     """bank (N_sig,) true and feedback signals; held (S,) the previous readings.
     Returns (sensed (S,), valid (S,) as 0/1, held (S,))."""
     f = scen.table
-    n = params.sensor_src.shape[0]
-    value = bank[params.sensor_src]
+    n = len(params.sensor_src)
+    value = take(bank, params.sensor_src)
     loss, _ = f.active(t, flt.SENSOR_LOSS)
     stuck, _ = f.active(t, flt.SENSOR_STUCK)
     _, offset = f.active(t, flt.SENSOR_OFFSET)

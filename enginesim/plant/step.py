@@ -9,7 +9,7 @@ from . import fuel, gas
 from .actuation import actuate
 from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
-from .fastmath import TWO_PI
+from .fastmath import TWO_PI, take
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
 from .kinematics import pistons_at
@@ -109,7 +109,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
 
     # 5. feedback: raw values, then dead time, lag and rate limit
     # (channel order: feedback.LAYOUT)
-    servo_alive = jnp.any(act.ccm_alive[params.servo_ccm])
+    servo_alive = jnp.any(take(act.ccm_alive, params.servo_ccm))
     raw = jnp.concatenate([
         act.lift1 / params.ev_max_lift * 100.0, act.gav1 * 100.0, act.lube * params.lube_peak,
         jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
@@ -127,7 +127,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     sensed, valid, held = sense(params, scen, t, state.step, bank, state.held)
 
     # 7. evaluation, from the sensed cylinder pressure
-    p_meas = sensed[params.p_cyl_sensor] * BAR
+    p_meas = take(sensed, params.p_cyl_sensor) * BAR
     heat_j = 0.5 * (state.heat_rate + heat1) * dt
     cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
                          jnp.maximum(-flows[1], 0.0) * dt, state.temp)

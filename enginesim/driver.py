@@ -72,6 +72,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     plant carry (state, health, window buffers), the controller inputs at its end and the
     per-scenario relief-valve flags (B, 2) of the period."""
     state0, hl, bufs, cyc = plant_carry
+    state0 = jax.vmap(lambda sc, s: plant.with_noise(params, sc, s))(scen, state0)
     step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i))
 
     def one(s, _):
@@ -249,7 +250,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
     batch = make_batch(spec, params, scenarios, shape=shape)
     shape = BatchShape(rows=(shape or BatchShape()).rows, fault_slots=batch.scen.faults.kind.shape[1],
-                       command_rows=batch.commands.t_s.shape[1], fault_windows=next(iter(batch.scen.table.on.values())).shape[1],
+                       command_rows=batch.commands.t_s.shape[1], fault_windows=batch.scen.table.n_windows,
                        bus_windows=batch.bus_loss.shape[1])
     windows = tuple(windows)
     for w in windows:
@@ -298,9 +299,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
 
 
 def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
-    """How many scenarios fit in a quarter of the machine's memory: the state and a chunk of
-    records per scenario, each held a few times over (device, host, table)."""
-    state_b = sum(x.nbytes for x in jax.tree.leaves(batch.state)) / len(batch.names)
+    """How many scenarios fit in a quarter of the machine's memory: the state, the scenario
+    params (their fault table is the larger) and a chunk of records per scenario, each held
+    a few times over (device, host, table)."""
+    state_b = sum(x.nbytes for x in jax.tree.leaves((batch.state, batch.scen))) / len(batch.names)
     cols = 16 + 4 * spec.n_cyl + spec.fuel_pumps.count + 32
     per = 4 * state_b + 4 * n_chunk * cols * 8
     try:

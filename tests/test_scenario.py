@@ -158,6 +158,44 @@ def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
         np.testing.assert_array_equal(np.asarray(value), ref_value.astype(np.float32))
 
 
+drift_rows = st.lists(st.tuples(st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),
+                      min_size=1, max_size=6)
+
+
+@given(rows=drift_rows, t=st.floats(0.0, 11.0))
+def test_fault_table_drift_is_the_sum_over_active_windows(x62, params32, rows, t):
+    """Drift = sum over the active windows of value x (t - t_on), overlapping ones too; a
+    lone window reads value x (t - t_on) in float32 exactly."""
+    faults = [(plant.faults.SENSOR_DRIFT, tg, on, on + dur, v) for tg, on, dur, v in rows]
+    sc = plant.scenario_params(x62, params32, faults=faults, n_windows=6)
+    t32 = np.float32(t)
+    got = np.asarray(sc.table.drift(t32))
+    ref = np.zeros(got.shape)
+    for _, tg, on, off, v in faults:
+        on, off, v = np.float32(on), np.float32(off), np.float32(v)
+        if on <= t32 < off:
+            ref[tg] += float(v) * (float(t32) - float(on))
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5 * (1.0 + np.abs(ref).max()))
+    lone = [tg for tg in range(4) if sum(r[0] == tg for r in rows) == 1]
+    for _, tg, on, off, v in faults:
+        if tg in lone and np.float32(on) <= t32 < np.float32(off):
+            assert got[tg] == np.float32(v) * (t32 - np.float32(on))
+
+
+def test_fault_table_windows_start_at_t_on_and_end_at_t_off_exactly(x62, params32):
+    """Eight faults with sixteen distinct start and end times fill the table's breaks; each
+    is active from its t_on on and no longer at its t_off, in the step's float32."""
+    faults = [(plant.faults.SENSOR_LOSS, k, 0.1 + 0.3 * k, 0.25 + 0.3 * k + 2.0, 0.0) for k in range(8)]
+    sc = plant.scenario_params(x62, params32, faults=faults)
+    assert sc.table.breaks.shape == (16,) and np.isfinite(sc.table.breaks).all()
+    for _, k, on, off, _ in faults:
+        on, off = np.float32(on), np.float32(off)
+        before, at_on = np.nextafter(on, np.float32(0)), on
+        last, at_off = np.nextafter(off, np.float32(0)), off
+        flags = [bool(sc.table.active(x, plant.faults.SENSOR_LOSS)[0][k]) for x in (before, at_on, last, at_off)]
+        assert flags == [False, True, True, False]
+
+
 def test_more_windows_than_the_table_holds_is_an_error(x62, params32):
     three = [(plant.faults.CCM_DROPOUT, 1, float(a), float(a) + 0.5, 0.0) for a in range(3)]
     with pytest.raises(ValueError, match="more than 2 faults of one kind on one target"):

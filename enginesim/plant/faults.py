@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from .._pytree import pytree_dataclass
 
@@ -54,35 +55,41 @@ TARGET_SPACE = {CCM_DROPOUT: "n_ccm", SENSOR_LOSS: "n_sensors", SENSOR_STUCK: "n
                 PUMP_FAILURE: "n_pumps", GAS_TRIP: 1, LOAD_SCALE: 1}
 
 
-@pytree_dataclass
+@pytree_dataclass(static=("layout", "n_windows"))
 class FaultTable:
-    """The fault slots spread out per kind and target, built once per scenario, so the step
-    tests windows elementwise instead of matching every slot against every target (which
-    cost a fifth of the step). Per kind: on, off, value (W, n) for up to W windows per
-    target, in slot order (a later window wins where two overlap); unused: on = inf."""
-    on: dict
-    off: dict
-    value: dict
+    """A scenario's faults resolved on the host into a schedule the step reads with one
+    lookup: the K times at which any fault starts or ends (`breaks`, ascending, unused:
+    inf) cut time into K + 1 segments, and row s of `rows` (K + 1, M) holds every kind's
+    per-target mask (0/1) and value in segment s, laid out by `layout` (kind, mask column,
+    value column, n targets). Testing every window of every kind and target in every step
+    cost a seventh of the step; the lookup costs K compares and one row read.
+
+    Sensor drift, value x (t - t_on) summed over the active windows, is stored per segment
+    as slope S, reference R (the last window's onset) and offset Q so that it reads
+    S (t - R) + Q: for one window, Q = 0 and the reading is value x (t - t_on) exactly."""
+    breaks: jnp.ndarray      # (K,)
+    rows: jnp.ndarray        # (K + 1, M)
+    layout: tuple            # ((kind, mask_col, value_col, n), ...) then ("drift", S, R, Q, n)
+    n_windows: int           # windows per kind and target the table was built to hold
+
+    def _row(self, t):
+        seg = jnp.sum(t >= self.breaks).astype(jnp.int32)
+        return lax.dynamic_index_in_dim(self.rows, seg, axis=0, keepdims=False)
 
     def active(self, t, kind: int):
         """(mask (n,), value (n,)): which targets have an active fault of this kind at time
-        t, and its value (0 where none)."""
-        # a loop over the W windows, not reductions over them: batched, a reduction over
-        # the middle axis of (B, W, n) goes to a library call that costs more than the test
-        on, off, val = self.on[kind], self.off[kind], self.value[kind]
-        mask, value = jnp.zeros(on.shape[1:], bool), jnp.zeros_like(val[0])
-        for w in range(on.shape[0]):
-            hit = (t >= on[w]) & (t < off[w])
-            mask, value = mask | hit, jnp.where(hit, val[w], value)
-        return mask, value
+        t, and its value (0 where none; where windows overlap, the later slot's)."""
+        row = self._row(t)
+        for k, m, v, n in self.layout[:-1]:
+            if k == kind:
+                return row[m:m + n] > 0.5, row[v:v + n]
+        raise KeyError(kind)
 
     def drift(self, t):
         """(n,) sum over active drift windows of value x (t - t_on)."""
-        on, off, val = self.on[SENSOR_DRIFT], self.off[SENSOR_DRIFT], self.value[SENSOR_DRIFT]
-        total = jnp.zeros_like(val[0])
-        for w in range(on.shape[0]):
-            total = total + jnp.where((t >= on[w]) & (t < off[w]), val[w] * (t - on[w]), 0.0)
-        return total
+        row = self._row(t)
+        _, s, r, q, n = self.layout[-1]
+        return row[s:s + n] * (t - row[r:r + n]) + row[q:q + n]
 
 
 def target_counts(params) -> dict:
@@ -98,20 +105,41 @@ def windows_needed(faults) -> int:
     return max(count.values(), default=0)
 
 
-def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32) -> FaultTable:
-    """Spread (kind, target, t_on, t_off, value) tuples over (W, n) tables per kind."""
+def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32, n_breaks: int = 16) -> FaultTable:
+    """Resolve (kind, target, t_on, t_off, value) tuples into a FaultTable of n_breaks
+    break times (two per fault slot hold any faults that fit the slots)."""
     if windows_needed(faults) > n_windows:
         raise ValueError(f"more than {n_windows} faults of one kind on one target")
-    on = {k: np.full((n_windows, n), np.inf) for k, n in counts.items()}
-    off = {k: np.full((n_windows, n), np.inf) for k, n in counts.items()}
-    value = {k: np.zeros((n_windows, n)) for k, n in counts.items()}
-    used = {}
-    for kind, target, t_on, t_off, v in faults:
-        if kind == NONE:
-            continue
-        target = max(int(target), 0)
-        w = used.get((kind, target), 0)
-        used[kind, target] = w + 1
-        on[kind][w, target], off[kind][w, target], value[kind][w, target] = t_on, t_off, v
-    cast = lambda d: {k: np.asarray(a, dtype) for k, a in d.items()}
-    return FaultTable(on=cast(on), off=cast(off), value=cast(value))
+    rows = [(int(k), max(int(tg), 0), *np.asarray((on, off, v), dtype)) for k, tg, on, off, v in faults if k != NONE]
+    # the breaks in the step's dtype, so that the step's `t >= break` agrees with the
+    # windows' `t >= t_on` and `t < t_off` in that dtype
+    breaks = sorted({x for _, _, on, off, _ in rows for x in (on, off) if np.isfinite(x)})
+    if len(breaks) > n_breaks:
+        raise ValueError(f"{len(breaks)} fault start and end times do not fit in {n_breaks} breaks")
+    layout, col = [], 0
+    for k, n in counts.items():
+        layout.append((k, col, col + n, n))
+        col += 2 * n
+    cols = {entry[0]: entry for entry in layout}
+    n_s = counts[SENSOR_DRIFT]
+    layout.append(("drift", col, col + n_s, col + 2 * n_s, n_s))
+    table = np.zeros((n_breaks + 1, col + 3 * n_s))
+    starts = [-np.inf] + breaks       # segment s holds for t in [starts[s], next break)
+    for s, t in enumerate(starts):
+        slope, ref, q = np.zeros(n_s), np.zeros(n_s), np.zeros(n_s)
+        for k, tg, on, off, v in rows:          # slot order: a later window wins
+            if not on <= t < off:
+                continue
+            _, m, vc, _ = cols[k]
+            table[s, m + tg], table[s, vc + tg] = 1.0, v
+            if k == SENSOR_DRIFT:
+                # S (t - R) + Q = sum of v (t - on) with R the last onset: adding a window
+                # (v, on) moves R to on, so Q gains S (on - R)
+                q[tg] += slope[tg] * (on - ref[tg])
+                slope[tg], ref[tg] = slope[tg] + v, on
+        table[s, col:col + n_s], table[s, col + n_s:col + 2 * n_s], table[s, col + 2 * n_s:] = slope, ref, q
+    # past the last break the last segment's row holds; unused segments copy it
+    table[len(starts):] = table[len(starts) - 1]
+    pad = np.full(n_breaks - len(breaks), np.inf)
+    return FaultTable(breaks=np.asarray(np.concatenate([np.asarray(breaks, np.float64), pad]), dtype),
+                      rows=np.asarray(table, dtype), layout=tuple(layout), n_windows=n_windows)

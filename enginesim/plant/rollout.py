@@ -17,6 +17,7 @@ from jax import lax
 from .inputs import PlantInputs
 from .params import PlantParams
 from .scenario import ScenarioParams
+from .sensors import with_noise
 from .state import PlantState
 from .step import step
 
@@ -35,6 +36,8 @@ def recordable(state: PlantState) -> PlantState:
 
 
 def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
+    state = with_noise(params, scen, state)
+
     def inner(carry, _):
         s, c, i = carry
         if control is not None:

@@ -65,4 +65,4 @@ def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, fau
         fb_rise=np.asarray(pick(rise), dtype), fb_fall=np.asarray(pick(fall), dtype),
         fb_step=np.asarray(pick(step), dtype), sensor_noise=np.asarray(noise, dtype),
         faults=fault_slots(faults, n_slots, dtype),
-        table=fault_table(faults, target_counts(params), n_windows, dtype))
+        table=fault_table(faults, target_counts(params), n_windows, dtype, n_breaks=2 * n_slots))

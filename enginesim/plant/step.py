@@ -17,7 +17,7 @@ from .mechanics import advance_speed, induced_torque
 from .params import BAR, PlantParams
 from .receivers import boundary, lag_load
 from .scenario import ScenarioParams
-from .sensors import sense
+from .sensors import normal, sense
 from .state import PlantState
 
 
@@ -124,7 +124,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
                    gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
         p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    sensed, valid, held = sense(params, scen, t, state.step, bank, state.held)
+    sensed, valid, held = sense(params, scen, t, state.noise, bank, state.held)
 
     # 7. evaluation, from the sensed cylinder pressure
     p_meas = take(sensed, params.p_cyl_sensor) * BAR
@@ -138,4 +138,5 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         relief=jnp.stack([relief, p_relief]),
         inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
         gas_unburnt=unburnt, gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
-        fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle)
+        fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
+        noise=normal(scen.seed, state.step + 1, len(params.sensor_src), state.noise.dtype))

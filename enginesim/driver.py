@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import PartitionSpec
 
 from . import plant
 from .catalog import load_engine
@@ -139,9 +140,25 @@ def _sample(frame, cmd, status, relief, failed):
             "relief_open": relief, "failed": failed}
 
 
-@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout"))
+@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout", "mesh"))
 def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
-                 per_record, n_ecs, layout):
+                 per_record, n_ecs, layout, mesh=None):
+    """n_records records of per_record ECS periods. On several devices (`mesh`) each runs
+    its own rows as an independent program (shard_map): the batch-wide program GSPMD made
+    of it exchanged data between the devices every ECS period (the batch's time from row 0,
+    the cycle ring's scatter), so each device waited for the other."""
+    run = partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
+                  n_ecs=n_ecs, layout=layout)
+    if mesh is None:
+        return run(params, scen, table, template, load_scale, win_start, carry)
+    rows = PartitionSpec("batch")
+    return jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec(),) + (rows,) * 6,
+                         out_specs=(rows, PartitionSpec(None, "batch")), check_vma=False)(
+        params, scen, table, template, load_scale, win_start, carry)
+
+
+def _fused_rows(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
+                per_record, n_ecs, layout):
     def ecs_period(carry, _):
         plant_carry, ctrl, cmd = carry
         plant_carry, x, relief, t = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
@@ -157,11 +174,21 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
     return lax.scan(record, carry, None, length=n_records)
 
 
-@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers"))
+@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "mesh"))
 def _host_period(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout,
-                 packers):
+                 packers, mesh=None):
     """Host mode: one dispatch per ECS period, one array in (the packed commands) and one
-    out (the packed controller inputs, plant record, relief and failure flags)."""
+    out (the packed controller inputs, plant record, relief and failure flags); on several
+    devices each runs its own rows (as `_fused_chunk`)."""
+    run = partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers)
+    if mesh is None:
+        return run(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in)
+    rows = PartitionSpec("batch")
+    return jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec(),) + (rows,) * 7, out_specs=rows,
+                         check_vma=False)(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in)
+
+
+def _host_rows(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout, packers):
     cmd_packer, out_packer = packers
     cmd = _merge(template, cmd_packer.unpack(cmd_in, jnp), load_scale)
     plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
@@ -342,6 +369,7 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
     cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles), dtype=fdt)
 
     sharding = batch_sharding(devs)
+    mesh = sharding.mesh if len(devs) > 1 else None
     scen, table, template_b, load, win_start, state0, hl, bufs, cyc = shard(
         (scen, table, template_b, load, win_start, state0, hl, bufs, cyc), sharding)
     # the engine's parameters committed to every device once, not copied there per call
@@ -363,7 +391,7 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
         while done < n_total:
             carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
                                       controller=controller, n_records=n_chunk, per_record=per_record,
-                                      n_ecs=n_ecs, layout=layout)
+                                      n_ecs=n_ecs, layout=layout, mesh=mesh)
             take(done, jax.tree.map(np.asarray, rec))
             cycles.take(carry[0][3], carry[0][0].cycle.cycles)
             done += n_chunk
@@ -371,14 +399,14 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
         plant_carry = carry[0]
     else:
         plant_carry = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,
-                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take)
+                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take, mesh)
     state, hl, bufs, _ = plant_carry
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
     return cycles.rows(), failures, [np.asarray(buf)[:n_real] for buf in bufs]
 
 
 def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
-               per_record, n_ecs, layout, bar, n_chunk, cycles, take):
+               per_record, n_ecs, layout, bar, n_chunk, cycles, take, mesh):
     """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
@@ -397,7 +425,7 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
     for k in range(n_total * per_record):
         cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
         plant_carry, out = _host_period(params, scen, table, template_b, load, win_start, plant_carry, cmd_in,
-                                        n_ecs=n_ecs, layout=layout, packers=(cmd_packer, out_packer))
+                                        n_ecs=n_ecs, layout=layout, packers=(cmd_packer, out_packer), mesh=mesh)
         out = out_packer.unpack(np.asarray(out), np)
         t = (k + 1) * n_ecs * dt
         ctrl, new = controller.step(ctrl, out["x"], t)

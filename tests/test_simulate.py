@@ -3,6 +3,7 @@ mode, a numerically failing scenario isolated from its batch, a mixed-fault batc
 the same scenarios run one by one, crank-angle windows, results written and read back."""
 import dataclasses
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -36,17 +37,22 @@ def signal_columns(ts):
     return [c for c in ts.columns if c not in ("scenario", "t_s")]
 
 
-def test_host_mode_equals_fused_mode(fused):
-    """The same reference ECS called from Python each period: same traces within float32
-    round-off (compiled separately, the two programs round differently)."""
-    host = es.simulate("x62df", mixed(), mode="host", windows=[WIN])
-    a, b = fused.timeseries(), host.timeseries()
+def assert_same_within_round_off(x, y):
+    """Traces within float32 round-off of each range, the same events, cycles within 0.1 %."""
+    a, b = x.timeseries(), y.timeseries()
     assert list(a.columns) == list(b.columns) and len(a) == len(b)
     for col in signal_columns(a):
         scale = max(float(np.ptp(a[col])), 1.0)
         assert np.max(np.abs(a[col].values - b[col].values)) <= 2e-3 * scale, col
-    pd.testing.assert_frame_equal(fused.events(), host.events())
-    pd.testing.assert_frame_equal(fused.cycles(), host.cycles(), rtol=1e-3, atol=0.05)
+    pd.testing.assert_frame_equal(x.events(), y.events())
+    pd.testing.assert_frame_equal(x.cycles(), y.cycles(), rtol=1e-3, atol=0.05)
+
+
+def test_host_mode_equals_fused_mode(fused):
+    """The same reference ECS called from Python each period: same traces within float32
+    round-off (compiled separately, the two programs round differently)."""
+    host = es.simulate("x62df", mixed(), mode="host", windows=[WIN])
+    assert_same_within_round_off(fused, host)
     ca, cb = fused.crank(), host.crank()
     assert np.allclose(ca.p_cyl_bar_1, cb.p_cyl_bar_1, rtol=1e-3, atol=0.05)
 
@@ -94,16 +100,18 @@ class NaNInjector:
         return isinstance(other, NaNInjector) and (self.inner, self.row, self.t_s) == (other.inner, other.row, other.t_s)
 
     def init(self, engine, b):
-        return self.inner.init(engine, b)
+        # the row numbers travel in the state: on several devices each sees a block of rows
+        return self.inner.init(engine, b), np.arange(b)
 
     def status(self, state):
-        return self.inner.status(state)
+        return self.inner.status(state[0])
 
     def step(self, state, sensors, t_s):
         import jax.numpy as jnp
-        state, cmd = self.inner.step(state, sensors, t_s)
-        bad = (jnp.arange(cmd.fcv_pct.shape[0]) == self.row)[:, None] & (t_s >= self.t_s)
-        return state, dataclasses.replace(cmd, fcv_pct=jnp.where(bad, jnp.nan, cmd.fcv_pct))
+        inner, rows = state
+        inner, cmd = self.inner.step(inner, sensors, t_s)
+        bad = (rows == self.row)[:, None] & (t_s >= self.t_s)
+        return (inner, rows), dataclasses.replace(cmd, fcv_pct=jnp.where(bad, jnp.nan, cmd.fcv_pct))
 
 
 def test_a_failing_scenario_is_stopped_and_spoils_nothing(fused):
@@ -234,3 +242,14 @@ def test_sub_batches_give_the_same_results(fused):
         pd.testing.assert_frame_equal(getattr(res, name)(), getattr(fused, name)())
     es.simulate("x62df", mixed(), windows=[WIN], max_batch=2)
     assert _fused_chunk._cache_size() == size
+
+
+def test_one_device_equals_all_devices(fused):
+    """Each device runs its rows as a program of its own: one device gives the same traces
+    within float32 round-off (a separately compiled program rounds differently, as in host
+    mode), the same events and the same cycles."""
+    if len(jax.local_devices()) < 2:
+        pytest.skip("one local device")
+    one = es.simulate("x62df", mixed(), windows=[WIN], devices=1)
+    assert one.manifest()["devices"] == 1 and fused.manifest()["devices"] >= 2
+    assert_same_within_round_off(one, fused)

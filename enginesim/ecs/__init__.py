@@ -8,7 +8,8 @@ from .reference import ECSSettings, ReferenceECS
 class Controller(Protocol):
     """init(engine, batch_size) -> state; step(state, sensors, t_s) -> (state, commands).
     `sensors` and `commands` are pytrees of arrays with a leading batch axis; commands are
-    `plant.PlantInputs`. Fused mode traces `step` into the plant scan (pure JAX)."""
+    `plant.PlantInputs`. Fused mode traces `step` into the plant scan (pure JAX); on several
+    devices each runs `step` on its own block of rows (per-scenario data goes in the state)."""
 
     def init(self, engine, batch_size: int) -> Any: ...
 

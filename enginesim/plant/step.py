@@ -17,7 +17,7 @@ from .mechanics import advance_speed, induced_torque
 from .params import BAR, PlantParams
 from .receivers import boundary, lag_load
 from .scenario import ScenarioParams
-from .sensors import normal, sense
+from .sensors import sense, with_noise
 from .state import PlantState
 
 
@@ -132,11 +132,12 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
                          jnp.maximum(-flows[1], 0.0) * dt, state.temp)
 
-    return PlantState(
+    # the next step's noise draws, set on the new state (sensors.with_noise)
+    return with_noise(params, scen, PlantState(
         step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,
         ev_lift=act.lift1, heat_rate=heat1, load=load1, rail_p=rail_p, pilot_p=pilot_p,
         relief=jnp.stack([relief, p_relief]),
         inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
         gas_unburnt=unburnt, gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
         fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
-        noise=normal(scen.seed, state.step + 1, len(params.sensor_src), state.noise.dtype))
+        noise=state.noise))

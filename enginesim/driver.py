@@ -366,14 +366,14 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
     win_start = _window_starts(windows, batch.names + ("",) * pad, b, dt_s)
     template = plant.nominal_inputs(spec, fcv_pct=0.0, dtype=dtype)
     template_b = plant.stack([template] * b)
-    inputs = dataclasses.replace(template_b, load_scale=jnp.asarray(load))
+    inputs = dataclasses.replace(template_b, load_scale=np.asarray(load))
     one_state = jax.tree.map(lambda x: x[0], batch.state)
     width = lambda sig: sum(int(np.prod(np.shape(resolved_frame(params, one_state)[k]))) for k in sig)
-    bufs = tuple(jnp.full((b, n, width(sig)), jnp.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
+    bufs = tuple(np.full((b, n, width(sig)), np.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
     hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs)
     # cycles a chunk can complete: up to 1.5x rated speed, with margin
     n_slots = int(math.ceil(n_chunk * rec_dt * 1.5 * spec.engine.rated_speed_rpm / 60.0)) + 4
-    cyc = jnp.full((b, n_slots, spec.n_cyl, 4), jnp.nan, fdt)
+    cyc = np.full((b, n_slots, spec.n_cyl, 4), np.nan, fdt)
     cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles), dtype=fdt)
 
     sharding = batch_sharding(devs)
@@ -395,15 +395,24 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
 
     done = 0
     if mode == "fused":
-        carry = (plant_carry, ctrl, inputs)
+        carry, pending = (plant_carry, ctrl, inputs), None
+
+        def collect(first, rec, ring, counts):
+            take(first, jax.tree.map(np.asarray, rec))
+            cycles.take(ring, counts)
+            bar(min(first + n_chunk, n_total))
+
+        # the next chunk is dispatched before this one's records are read, so the host
+        # copies and tables them while the devices run (dispatch is asynchronous)
         while done < n_total:
             carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
                                       controller=controller, n_records=n_chunk, per_record=per_record,
                                       n_ecs=n_ecs, layout=layout, mesh=mesh)
-            take(done, jax.tree.map(np.asarray, rec))
-            cycles.take(carry[0][3], carry[0][0].cycle.cycles)
+            if pending:
+                collect(*pending)
+            pending = (done, rec, carry[0][3], carry[0][0].cycle.cycles)
             done += n_chunk
-            bar(min(done, n_total))
+        collect(*pending)
         plant_carry = carry[0]
     else:
         plant_carry = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,

@@ -145,7 +145,8 @@ fault_rows = st.lists(st.tuples(st.sampled_from([plant.faults.CCM_DROPOUT, plant
 @given(rows=fault_rows, t=st.floats(0.0, 11.0))
 def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
     """The per-kind tables the step reads give the same masks and values as matching
-    every slot against every target (a later slot wins where two overlap)."""
+    every slot against every target (a later slot wins where two overlap), for the parts
+    the table holds; it holds those the step reads."""
     faults = [(k, tg, on, on + dur, v) for k, tg, on, dur, v in rows]
     w = max(2, plant.faults.windows_needed(faults))
     sc = plant.scenario_params(x62, params32, faults=faults, n_windows=w)
@@ -154,8 +155,11 @@ def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
                  plant.faults.ACT_STUCK):
         mask, value = sc.table.active(np.float32(t), kind)
         ref_mask, ref_value = slot_active(sc.faults, np.float32(t), kind, counts[kind])
-        np.testing.assert_array_equal(np.asarray(mask), ref_mask)
-        np.testing.assert_array_equal(np.asarray(value), ref_value.astype(np.float32))
+        assert (mask is not None, value is not None) == tuple(p in plant.faults.PARTS[kind] for p in "mv")
+        if mask is not None:
+            np.testing.assert_array_equal(np.asarray(mask), ref_mask)
+        if value is not None:
+            np.testing.assert_array_equal(np.asarray(value), ref_value.astype(np.float32))
 
 
 drift_rows = st.lists(st.tuples(st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),

@@ -55,13 +55,20 @@ TARGET_SPACE = {CCM_DROPOUT: "n_ccm", SENSOR_LOSS: "n_sensors", SENSOR_STUCK: "n
                 PUMP_FAILURE: "n_pumps", GAS_TRIP: 1, LOAD_SCALE: 1}
 
 
+# the parts of each kind the step reads (m: the mask, v: the value): the table holds only
+# these columns, since every step reads the whole row (drift has its own, see FaultTable)
+PARTS = {CCM_DROPOUT: "m", SENSOR_LOSS: "m", SENSOR_STUCK: "m", SENSOR_OFFSET: "v", SENSOR_DRIFT: "",
+         SENSOR_NOISE: "v", ACT_STUCK: "mv", ACT_OPEN_CIRCUIT: "m", ACT_SHORT_CIRCUIT: "m", PUMP_FAILURE: "m",
+         GAS_TRIP: "m", LOAD_SCALE: "mv"}
+
+
 @pytree_dataclass(static=("layout", "n_windows"))
 class FaultTable:
     """A scenario's faults resolved on the host into a schedule the step reads with one
     lookup: the K times at which any fault starts or ends (`breaks`, ascending, unused:
     inf) cut time into K + 1 segments, and row s of `rows` (K + 1, M) holds every kind's
     per-target mask (0/1) and value in segment s, laid out by `layout` (kind, mask column,
-    value column, n targets). Testing every window of every kind and target in every step
+    value column, n targets; a column of None where the step reads no such part, `PARTS`). Testing every window of every kind and target in every step
     cost a seventh of the step; the lookup costs K compares and one row read.
 
     Sensor drift, value x (t - t_on) summed over the active windows, is stored per segment
@@ -78,11 +85,12 @@ class FaultTable:
 
     def active(self, t, kind: int):
         """(mask (n,), value (n,)): which targets have an active fault of this kind at time
-        t, and its value (0 where none; where windows overlap, the later slot's)."""
+        t, and its value (0 where none; where windows overlap, the later slot's); None for
+        a part the table does not hold (`PARTS`)."""
         row = self._row(t)
         for k, m, v, n in self.layout[:-1]:
             if k == kind:
-                return row[m:m + n] > 0.5, row[v:v + n]
+                return (None if m is None else row[m:m + n] > 0.5), (None if v is None else row[v:v + n])
         raise KeyError(kind)
 
     def drift(self, t):
@@ -118,8 +126,9 @@ def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32, n_b
         raise ValueError(f"{len(breaks)} fault start and end times do not fit in {n_breaks} breaks")
     layout, col = [], 0
     for k, n in counts.items():
-        layout.append((k, col, col + n, n))
-        col += 2 * n
+        m, v = (col if "m" in PARTS[k] else None), (col + n * ("m" in PARTS[k]) if "v" in PARTS[k] else None)
+        layout.append((k, m, v, n))
+        col += n * len(PARTS[k])
     cols = {entry[0]: entry for entry in layout}
     n_s = counts[SENSOR_DRIFT]
     layout.append(("drift", col, col + n_s, col + 2 * n_s, n_s))
@@ -131,7 +140,10 @@ def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32, n_b
             if not on <= t < off:
                 continue
             _, m, vc, _ = cols[k]
-            table[s, m + tg], table[s, vc + tg] = 1.0, v
+            if m is not None:
+                table[s, m + tg] = 1.0
+            if vc is not None:
+                table[s, vc + tg] = v
             if k == SENSOR_DRIFT:
                 # S (t - R) + Q = sum of v (t - on) with R the last onset: adding a window
                 # (v, on) moves R to on, so Q gains S (on - R)

@@ -80,10 +80,19 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
         ys = tuple(jax.vmap(lambda x: _resolved_vector(params, x, sig))(s) for sig in layout.signals)
         return s, (ys, s.relief > 0.0)
 
+    # a failed scenario goes back to its state at the period's start; of the feedback ring
+    # (most of the state) only the slots the period writes are kept for that, so the ring
+    # is updated in place, not copied and selected whole every period
+    d = state0.fb_ring.shape[1]
+    slots = jnp.mod(state0.step[:, None] + jnp.arange(n_ecs)[None, :], d)             # (B, n_ecs)
+    saved = jnp.take_along_axis(state0.fb_ring, slots[:, :, None], axis=1)
     state, (ys, relief) = lax.scan(one, state0, None, length=n_ecs)
     ok = jax.vmap(healthy)(state) & ~hl.failed
     newly = ~ok & ~hl.failed
-    state = _where_b(ok, state, state0)
+    rows = jnp.broadcast_to(jnp.arange(slots.shape[0])[:, None], slots.shape)
+    ring = state.fb_ring.at[rows, jnp.where(ok[:, None], d, slots)].set(saved, mode="drop")
+    no_ring = lambda s: dataclasses.replace(s, fb_ring=None)
+    state = dataclasses.replace(_where_b(ok, no_ring(state), no_ring(state0)), fb_ring=ring)
     hl = Health(failed=~ok, fail_step=jnp.where(newly, state0.step, hl.fail_step),
                 fail_cmd=_where_b(newly, cmd, hl.fail_cmd))
     new_bufs = []

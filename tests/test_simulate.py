@@ -135,6 +135,40 @@ def test_a_failing_scenario_is_stopped_and_spoils_nothing(fused):
     assert res.failed == ["load_step"]
 
 
+def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32):
+    """The driver's ECS period with a non-finite command for row 1, across the feedback
+    ring's wrap (steps 100-109, ring of 101): row 1 is flagged and its state, feedback ring
+    included, is bit for bit the state at the period's start, and stays so; row 0 runs on
+    as it does with the good command."""
+    from enginesim import driver, plant
+    batch = es.make_batch(x62, params32, [es.Scenario(name=n, duration_s=1.0, **WARM) for n in "ab"])
+    table = {"t_s": batch.commands.t_s, **batch.commands.values, "soi_offsets_deg": batch.commands.soi_offsets_deg,
+             "bus_loss": batch.bus_loss}
+    table = jax.tree.map(lambda a: np.asarray(a, np.float32), table)
+    good = plant.stack([plant.nominal_inputs(x62, fcv_pct=60.0)] * 2)
+    fcv = np.array(good.fcv_pct)
+    fcv[1] = np.nan
+    bad = dataclasses.replace(good, fcv_pct=fcv)
+    assert params32.ring == 101
+    hl = driver.Health(failed=np.zeros(2, bool), fail_step=np.zeros(2, np.int32), fail_cmd=good)
+    cyc = np.full((2, 4, x62.n_cyl, 4), np.nan, np.float32)
+    period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, 10,
+                                                   driver.WindowLayout((), ()), ())[0])
+    carry = driver._with_noise(params32, batch.scen, (batch.state, hl, (), cyc))
+    for _ in range(10):
+        carry = period(carry, good)
+    start = carry[0]
+    assert int(start.step[0]) == 100
+    failed, ok = period(carry, bad), period(carry, good)
+    np.testing.assert_array_equal(np.asarray(failed[1].failed), [False, True])
+    again = period(failed, bad)
+    for a, b, c, d in zip(*(jax.tree.leaves(x) for x in (failed[0], ok[0], start, again[0]))):
+        np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(c)[1])
+        np.testing.assert_array_equal(np.asarray(d)[1], np.asarray(c)[1])
+        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(b)[0])
+    assert not np.array_equal(np.asarray(ok[0].fb_ring)[1], np.asarray(start.fb_ring)[1])
+
+
 class PlainGovernor:
     """A controller in plain Python and NumPy (no JAX): fixed FCVs, fuel by a P law on the
     first speed pickup, one injection duration for all cylinders."""

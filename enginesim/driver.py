@@ -165,15 +165,15 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
         params, scen, table, template, load_scale, win_start, carry)
 
 
-def _with_noise(params, scen, plant_carry):
-    """The plant carry with the states' noise draws set for their step (`plant.with_noise`)."""
+def _primed(params, scen, plant_carry):
+    """The plant carry with the states' look-ups set for their step (`plant.prime`)."""
     state, *rest = plant_carry
-    return (jax.vmap(lambda sc, s: plant.with_noise(params, sc, s))(scen, state), *rest)
+    return (jax.vmap(lambda sc, s: plant.prime(params, sc, s))(scen, state), *rest)
 
 
 def _fused_rows(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
                 per_record, n_ecs, layout):
-    carry = (_with_noise(params, scen, carry[0]),) + tuple(carry[1:])
+    carry = (_primed(params, scen, carry[0]),) + tuple(carry[1:])
 
     def ecs_period(carry, _):
         plant_carry, ctrl, cmd = carry
@@ -207,7 +207,7 @@ def _host_period(params, scen, table, template, load_scale, win_start, plant_car
 def _host_rows(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout, packers):
     cmd_packer, out_packer = packers
     cmd = _merge(template, cmd_packer.unpack(cmd_in, jnp), load_scale)
-    plant_carry = _with_noise(params, scen, plant_carry)
+    plant_carry = _primed(params, scen, plant_carry)
     plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
     state, hl, _, _ = plant_carry
     out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,

@@ -216,3 +216,25 @@ def test_fault_table_a_later_overlapping_window_wins(x62, params32):
     assert got == [0.0, 3.0, -7.0, 3.0]
     assert [float(slot_active(sc.faults, np.float32(t), plant.faults.SENSOR_OFFSET, 43)[1][2])
             for t in (0.5, 1.5, 2.5, 4.0)] == got
+
+
+def test_the_step_reads_each_fault_from_its_first_step_on_across_chunks(x62, params32):
+    """The fault segment the state carries (`PlantState.fault_seg`, set by `plant.prime`
+    at each chunk start and by the step for the next one) is the table's segment of the
+    step's time at every step, chunk boundaries included: a lost sensor reads invalid from
+    the first step at or after t_on to the last before t_off, and a second fault on another
+    sensor likewise."""
+    k, j = 3, 7
+    faults = [(plant.faults.SENSOR_LOSS, k, 0.0125, 0.0305, 0.0), (plant.faults.SENSOR_LOSS, j, 0.020, 0.022, 0.0)]
+    sc = plant.scenario_params(x62, params32, faults=faults)
+    state = plant.init_state(params32, speed_rpm=80.0)
+    inputs = plant.nominal_inputs(x62)
+    rec = plant.rollout(params32, sc, state, inputs, 40, chunk_records=7).records
+    steps = np.asarray(rec.step)
+    t_next = steps.astype(np.float32) * params32.dt_s          # the time of the next step
+    assert np.array_equal(np.asarray(rec.fault_seg), [int(sc.table.segment(t)) for t in t_next])
+    t_read = (steps - 1).astype(np.float32) * params32.dt_s    # the time each reading was made at
+    for target, (_, _, on, off, _), n_lost in zip((k, j), faults, (18, 2)):
+        lost = (t_read >= np.float32(on)) & (t_read < np.float32(off))
+        assert abs(int(lost.sum()) - n_lost) <= 1       # steps 13-30; 20-21 (float32 edges)
+        np.testing.assert_array_equal(np.asarray(rec.valid)[:, target] == 0.0, lost)

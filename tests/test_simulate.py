@@ -154,7 +154,7 @@ def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32):
     cyc = np.full((2, 4, x62.n_cyl, 4), np.nan, np.float32)
     period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, 10,
                                                    driver.WindowLayout((), ()), ())[0])
-    carry = driver._with_noise(params32, batch.scen, (batch.state, hl, (), cyc))
+    carry = driver._primed(params32, batch.scen, (batch.state, hl, (), cyc))
     for _ in range(10):
         carry = period(carry, good)
     start = carry[0]

@@ -9,12 +9,11 @@ from .params import PlantParams, make_params
 from .rollout import Rollout, rollout, run_chunk, run_chunk_batch, stack
 from ..spec import FEEDBACK_GROUPS
 from .scenario import ScenarioParams, scenario_params
-from .sensors import with_noise
 from .signals import cylinder_pressure, signals
 from .state import CycleEval, PlantState, init_state
-from .step import step
+from .step import prime, step
 
 __all__ = ["PlantParams", "PlantState", "PlantInputs", "CycleEval", "ScenarioParams", "FaultSlots",
            "FixedFuel", "Rollout", "make_params", "init_state", "nominal_inputs", "scenario_params",
            "fault_slots", "fixed_fuel", "fixed_fuel_control", "step", "run_chunk", "run_chunk_batch",
-           "rollout", "stack", "with_noise", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]
+           "rollout", "stack", "prime", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]

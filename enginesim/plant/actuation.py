@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from .._pytree import pytree_dataclass
 from . import faults as flt
 from .fastmath import TWO_PI, take, wrap
-from .faults import FaultTable
+from .faults import FaultRow
 from .inputs import PlantInputs
 from .params import PlantParams
 
@@ -85,15 +85,15 @@ class Actuation:
     load_mult: jnp.ndarray
 
 
-def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, local0, dphi,
+def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultRow, local0, dphi,
             lift0, gav0) -> Actuation:
-    """The HIL I/O boundary: commands and faults become actuator states. local0 (C,) local
-    crank angle at the start of the step, dphi its advance (rad)."""
-    dead_ccm, _ = faults.active(t, flt.CCM_DROPOUT)
+    """The HIL I/O boundary: commands and the step's faults become actuator states. local0
+    (C,) local crank angle at the start of the step, dphi its advance (rad)."""
+    dead_ccm, _ = faults.active(flt.CCM_DROPOUT)
     alive_ccm = ~dead_ccm
-    stuck, stuck_v = faults.active(t, flt.ACT_STUCK)
-    open_c, _ = faults.active(t, flt.ACT_OPEN_CIRCUIT)
-    short_c, _ = faults.active(t, flt.ACT_SHORT_CIRCUIT)
+    stuck, stuck_v = faults.active(flt.ACT_STUCK)
+    open_c, _ = faults.active(flt.ACT_OPEN_CIRCUIT)
+    short_c, _ = faults.active(flt.ACT_SHORT_CIRCUIT)
     intact = ~(open_c | short_c)
     diag = jnp.where(open_c, 1.0, jnp.where(short_c, 2.0, 0.0)).astype(stuck_v.dtype)
     cyl_alive = take(alive_ccm, params.cylinder_ccm)                                  # (C,)
@@ -131,7 +131,7 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, loc
     lube_f = window("lube", inputs.lube_open, inputs.lube_close, inputs.lube_enable)
     # FCV: a dead CCM or a broken wire leaves the valve closed (no delivery); stuck holds it.
     fcv_ok = take(alive_ccm, params.pump_ccm) & _group(params, "fcv", intact)
-    failed, _ = faults.active(t, flt.PUMP_FAILURE)
+    failed, _ = faults.active(flt.PUMP_FAILURE)
     fcv = jnp.where(fcv_ok, inputs.fcv_pct, 0.0)
     fcv = jnp.where(_group(params, "fcv", stuck), 100.0 * _group(params, "fcv", stuck_v), fcv)
     fcv = jnp.where(failed, 0.0, fcv)
@@ -141,8 +141,8 @@ def actuate(params: PlantParams, inputs: PlantInputs, faults: FaultTable, t, loc
                          100.0 * _group(params, "pilot_fcv", stuck_v)[0], pfcv)
     else:
         pfcv = inputs.pilot_fcv_pct
-    tripped, _ = faults.active(t, flt.GAS_TRIP)
-    scaled, mult = faults.active(t, flt.LOAD_SCALE)
+    tripped, _ = faults.active(flt.GAS_TRIP)
+    scaled, mult = faults.active(flt.LOAD_SCALE)
     return Actuation(
         ccm_alive=alive_ccm, inj_ok=inj_ok, inj_stuck=inj_st, inj_stuck_value=inj_sv,
         pil_ok=pil_ok, pil_stuck=pil_st, pil_stuck_value=pil_sv, lift0=lift0, lift1=lift1,

@@ -6,6 +6,8 @@ actuator channels are numbered by `PlantParams.act_layout`.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -79,23 +81,44 @@ class FaultTable:
     layout: tuple            # ((kind, mask_col, value_col, n), ...) then ("drift", S, R, Q, n)
     n_windows: int           # windows per kind and target the table was built to hold
 
-    def _row(self, t):
-        seg = jnp.sum(t >= self.breaks).astype(jnp.int32)
-        return lax.dynamic_index_in_dim(self.rows, seg, axis=0, keepdims=False)
+    def segment(self, t):
+        """int32: the segment time t falls in."""
+        return jnp.sum(t >= self.breaks).astype(jnp.int32)
+
+    def at(self, seg) -> FaultRow:
+        """The faults of segment seg. The step takes its segment from its state
+        (`PlantState.fault_seg`): computed beside the row lookup, XLA fused the K compares
+        into it and redid them for every element of the row."""
+        return FaultRow(lax.dynamic_index_in_dim(self.rows, seg, axis=0, keepdims=False), self.layout)
 
     def active(self, t, kind: int):
-        """(mask (n,), value (n,)): which targets have an active fault of this kind at time
-        t, and its value (0 where none; where windows overlap, the later slot's); None for
-        a part the table does not hold (`PARTS`)."""
-        row = self._row(t)
+        """`FaultRow.active` at time t."""
+        return self.at(self.segment(t)).active(kind)
+
+    def drift(self, t):
+        """`FaultRow.drift` at time t."""
+        return self.at(self.segment(t)).drift(t)
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultRow:
+    """One segment's row of a FaultTable (M,), with its layout."""
+    row: jnp.ndarray
+    layout: tuple
+
+    def active(self, kind: int):
+        """(mask (n,), value (n,)): which targets have an active fault of this kind, and its
+        value (0 where none; where windows overlap, the later slot's); None for a part the
+        table does not hold (`PARTS`)."""
+        row = self.row
         for k, m, v, n in self.layout[:-1]:
             if k == kind:
                 return (None if m is None else row[m:m + n] > 0.5), (None if v is None else row[v:v + n])
         raise KeyError(kind)
 
     def drift(self, t):
-        """(n,) sum over active drift windows of value x (t - t_on)."""
-        row = self._row(t)
+        """(n,) sum over active drift windows of value x (t - t_on) at time t (in the segment)."""
+        row = self.row
         _, s, r, q, n = self.layout[-1]
         return row[s:s + n] * (t - row[r:r + n]) + row[q:q + n]
 

@@ -13,9 +13,8 @@ import numpy as np
 from .inputs import PlantInputs
 from .params import PlantParams
 from .scenario import ScenarioParams
-from .sensors import with_noise
 from .state import PlantState
-from .step import step
+from .step import prime, step
 
 # state fields by the pipeline stage that writes them (DESIGN.md "The plant step")
 STAGES = (
@@ -70,7 +69,7 @@ def diagnose(params: PlantParams, scen: ScenarioParams, state: PlantState, input
     names = [f.name for f in dataclasses.fields(inputs)]
     bad_cmd = [n for n in names if not np.all(np.isfinite(np.asarray(getattr(inputs, n))))]
     note = f"; non-finite commands: {', '.join(bad_cmd)}" if bad_cmd else ""
-    state = with_noise(params, scen, state)
+    state = prime(params, scen, state)
     for _ in range(n_steps):
         nxt = _step(params, scen, state, inputs)
         if not bool(healthy(nxt)):

@@ -17,9 +17,8 @@ from jax import lax
 from .inputs import PlantInputs
 from .params import PlantParams
 from .scenario import ScenarioParams
-from .sensors import with_noise
 from .state import PlantState
-from .step import step
+from .step import prime, step
 
 
 class Rollout(NamedTuple):
@@ -36,7 +35,7 @@ def recordable(state: PlantState) -> PlantState:
 
 
 def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
-    state = with_noise(params, scen, state)
+    state = prime(params, scen, state)
 
     def inner(carry, _):
         s, c, i = carry

@@ -40,22 +40,20 @@ def with_noise(params: PlantParams, scen: ScenarioParams, state):
     """The state with `noise` set to this step's draws, normal(seed, step). The step reads
     the draws from its state and leaves the next step's in the new one: computed there, in
     a fusion of their own, they are vector code; fused into the sensor fusion (which also
-    assembles the signal bank) they made all of it scalar code (5x the time). The time loops
-    call this once at their start, so a state from `init_state`, or one carried between
-    chunks, reads the same noise."""
+    assembles the signal bank) they made all of it scalar code (5x the time). Part of
+    `step.prime`."""
     return dataclasses.replace(state, noise=normal(scen.seed, state.step, len(params.sensor_src), state.noise.dtype))
 
 
-def sense(params: PlantParams, scen: ScenarioParams, t, z, bank, held):
-    """bank (N_sig,) true and feedback signals; z (S,) this step's standard normal draws
-    (`with_noise`); held (S,) the previous readings.
+def sense(params: PlantParams, scen: ScenarioParams, f: flt.FaultRow, t, z, bank, held):
+    """bank (N_sig,) true and feedback signals; f the step's faults at time t; z (S,) this
+    step's standard normal draws (`with_noise`); held (S,) the previous readings.
     Returns (sensed (S,), valid (S,) as 0/1, held (S,))."""
-    f = scen.table
     value = take(bank, params.sensor_src)
-    loss, _ = f.active(t, flt.SENSOR_LOSS)
-    stuck, _ = f.active(t, flt.SENSOR_STUCK)
-    _, offset = f.active(t, flt.SENSOR_OFFSET)
-    _, extra_noise = f.active(t, flt.SENSOR_NOISE)
+    loss, _ = f.active(flt.SENSOR_LOSS)
+    stuck, _ = f.active(flt.SENSOR_STUCK)
+    _, offset = f.active(flt.SENSOR_OFFSET)
+    _, extra_noise = f.active(flt.SENSOR_NOISE)
     drift = f.drift(t)
     reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
     reading = jnp.where(stuck, held, reading)

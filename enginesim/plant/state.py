@@ -73,7 +73,8 @@ class PlantState:
     sensed: jnp.ndarray        # (S,) what the ECS reads, engineering units
     valid: jnp.ndarray         # (S,) 1.0 = reading inside the 4-20 mA band
     held: jnp.ndarray          # (S,) last reading before a stuck fault
-    noise: jnp.ndarray         # (S,) this step's standard normal sensor noise (sensors.with_noise)
+    noise: jnp.ndarray         # (S,) this step's standard normal sensor noise (step.prime)
+    fault_seg: jnp.ndarray     # int32, this step's segment of the fault table (step.prime)
     diag: jnp.ndarray          # (N_act,) actuator diagnostics: 0 ok, 1 open, 2 short circuit
     cycle: CycleEval
 
@@ -110,6 +111,7 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
         gas_unburnt=zeros, gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
         fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
         sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt), noise=jnp.zeros((n_s,), dt),
+        fault_seg=jnp.asarray(0, jnp.int32),
         diag=jnp.zeros((params.n_act,), dt),
         cycle=CycleEval(p_prev=mass * params.gas_r * t_scav / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, exh_mt=zeros, exh_m=zeros, last_imep=zeros,

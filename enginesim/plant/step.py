@@ -3,6 +3,8 @@ by dt. A linear pipeline of the stages of DESIGN.md, each a pure function in its
 module, vectorised over the cylinder axis."""
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from . import fuel, gas
@@ -21,9 +23,23 @@ from .sensors import sense, with_noise
 from .state import PlantState
 
 
+def _time(params: PlantParams, state: PlantState):
+    return state.step.astype(params.dt_s.dtype) * params.dt_s
+
+
+def prime(params: PlantParams, scen: ScenarioParams, state: PlantState) -> PlantState:
+    """The state with what its step looks up set for its step: the sensor noise draws
+    (`sensors.with_noise`) and the fault table's segment. The step reads both from its
+    state and sets the next step's on the new one; the time loops call this once at their
+    start, so a state from `init_state`, or one carried between chunks, steps the same."""
+    state = with_noise(params, scen, state)
+    return dataclasses.replace(state, fault_seg=scen.table.segment(_time(params, state)))
+
+
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs) -> PlantState:
     dt = params.dt_s
-    t = state.step.astype(dt.dtype) * dt
+    t = _time(params, state)
+    faults = scen.table.at(state.fault_seg)
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
@@ -31,7 +47,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     local0 = state.crank - params.tdc_angle
 
     # 1. actuation
-    act = actuate(params, inputs, scen.table, t, local0, dphi, state.ev_lift, state.gav_pos)
+    act = actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos)
 
     # 2. fuel systems: injectors at the current rail pressure, pumps, rails
     inj_e, inj_v = fuel.injector_step(params.inj, state.rail_p, state.inj_elapsed, inputs.inj_soi,
@@ -124,7 +140,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
                    gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
         p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    sensed, valid, held = sense(params, scen, t, state.noise, bank, state.held)
+    sensed, valid, held = sense(params, scen, faults, t, state.noise, bank, state.held)
 
     # 7. evaluation, from the sensed cylinder pressure
     p_meas = take(sensed, params.p_cyl_sensor) * BAR
@@ -132,12 +148,12 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
                          jnp.maximum(-flows[1], 0.0) * dt, state.temp)
 
-    # the next step's noise draws, set on the new state (sensors.with_noise)
-    return with_noise(params, scen, PlantState(
+    # the next step's look-ups, set on the new state
+    return prime(params, scen, PlantState(
         step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,
         ev_lift=act.lift1, heat_rate=heat1, load=load1, rail_p=rail_p, pilot_p=pilot_p,
         relief=jnp.stack([relief, p_relief]),
         inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
         gas_unburnt=unburnt, gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
         fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
-        noise=state.noise))
+        noise=state.noise, fault_seg=state.fault_seg))

@@ -2,7 +2,10 @@
 users need no XLA flags), and the scenario axis sharded over the devices a run uses."""
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
+import time
 
 import jax
 import numpy as np
@@ -19,6 +22,36 @@ def configure_cpu_devices() -> None:
         jax.config.update("jax_num_cpu_devices", max(1, n))
     except RuntimeError:
         pass        # backends already initialised by the importer: keep their devices
+
+
+def _libc_malloc_trim():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_MALLOC_TRIM = _libc_malloc_trim()
+
+
+_last_trim = [0.0]
+
+
+def return_free_memory(min_interval_s: float = 5.0) -> bool:
+    """Give the memory malloc holds free back to the system (glibc's malloc_trim), at most
+    once per min_interval_s; returns whether it did (never off glibc). The driver calls it
+    after each chunk: each device runs its program on threads of its own, each with a malloc
+    arena of its own, and the free space left in them grew a 512 x 600 s run's peak 13.6 %
+    above the same run at 60 s. Capping the arenas instead (MALLOC_ARENA_MAX=2) cut the
+    growth but cost 5-10 % of the speed in malloc contention. A trim after every chunk of
+    0.2 s wall time cost 7 % (the next chunk faults the pages back in), hence the interval."""
+    now = time.monotonic()
+    if _MALLOC_TRIM is None or now - _last_trim[0] < min_interval_s:
+        return False
+    _last_trim[0] = now
+    return bool(_MALLOC_TRIM(0))
 
 
 def enable_compilation_cache(path: str | None = None) -> str | None:

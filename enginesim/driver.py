@@ -26,7 +26,7 @@ from jax.sharding import PartitionSpec
 
 from . import plant
 from .catalog import load_engine
-from .devices import batch_sharding, pick_devices, replicated, shard
+from .devices import batch_sharding, pick_devices, replicated, return_free_memory, shard
 from .ecs import ReferenceECS
 from .packing import Packer
 from .plant.health import diagnose, healthy
@@ -81,8 +81,10 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
         return s, (ys, s.relief > 0.0)
 
     # a failed scenario goes back to its state at the period's start; of the feedback ring
-    # (most of the state) only the slots the period writes are kept for that, so the ring
-    # is updated in place, not copied and selected whole every period
+    # (most of the state) only the slots the period writes are kept for that (a period
+    # longer than the ring writes a slot twice: both saved values are the start's), so the
+    # ring is updated in place, not copied and selected whole every period (reading the
+    # slots in the loop, before each step writes them, made XLA copy the ring every step)
     d = state0.fb_ring.shape[1]
     slots = jnp.mod(state0.step[:, None] + jnp.arange(n_ecs)[None, :], d)             # (B, n_ecs)
     saved = jnp.take_along_axis(state0.fb_ring, slots[:, :, None], axis=1)
@@ -401,6 +403,7 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
         n = min(next(iter(rec.values())).shape[0], n_total - first)
         sink.add((np.arange(first, first + n) + 1) * rec_dt,
                  {k: np.swapaxes(v[:n], 0, 1)[:n_real] for k, v in rec.items()}, offset)
+        return_free_memory()
 
     done = 0
     if mode == "fused":

@@ -135,11 +135,12 @@ def test_a_failing_scenario_is_stopped_and_spoils_nothing(fused):
     assert res.failed == ["load_step"]
 
 
-def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32):
+@pytest.mark.parametrize("n_ecs, warm", [(10, 10), (150, 1)])
+def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32, n_ecs, warm):
     """The driver's ECS period with a non-finite command for row 1, across the feedback
-    ring's wrap (steps 100-109, ring of 101): row 1 is flagged and its state, feedback ring
-    included, is bit for bit the state at the period's start, and stays so; row 0 runs on
-    as it does with the good command."""
+    ring's wrap (ring of 101: steps 100-109, and a 150-step period that visits slots
+    twice): row 1 is flagged and its state, feedback ring included, is bit for bit the
+    state at the period's start, and stays so; row 0 runs on as with the good command."""
     from enginesim import driver, plant
     batch = es.make_batch(x62, params32, [es.Scenario(name=n, duration_s=1.0, **WARM) for n in "ab"])
     table = {"t_s": batch.commands.t_s, **batch.commands.values, "soi_offsets_deg": batch.commands.soi_offsets_deg,
@@ -152,13 +153,13 @@ def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32):
     assert params32.ring == 101
     hl = driver.Health(failed=np.zeros(2, bool), fail_step=np.zeros(2, np.int32), fail_cmd=good)
     cyc = np.full((2, 4, x62.n_cyl, 4), np.nan, np.float32)
-    period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, 10,
+    period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, n_ecs,
                                                    driver.WindowLayout((), ()), ())[0])
     carry = driver._primed(params32, batch.scen, (batch.state, hl, (), cyc))
-    for _ in range(10):
+    for _ in range(warm):
         carry = period(carry, good)
     start = carry[0]
-    assert int(start.step[0]) == 100
+    assert int(start.step[0]) == warm * n_ecs
     failed, ok = period(carry, bad), period(carry, good)
     np.testing.assert_array_equal(np.asarray(failed[1].failed), [False, True])
     again = period(failed, bad)

@@ -192,7 +192,7 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
     return lax.scan(record, carry, None, length=n_records)
 
 
-@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "mesh"))
+@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "mesh"), donate_argnames=("plant_carry",))
 def _host_period(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout,
                  packers, mesh=None):
     """Host mode: one dispatch per ECS period, one array in (the packed commands) and one
@@ -215,6 +215,15 @@ def _host_rows(params, scen, table, template, load_scale, win_start, plant_carry
     out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,
            "failed": hl.failed}
     return plant_carry, out_packer.pack(out, jnp, dtype=params.dt_s.dtype)
+
+
+@partial(jax.jit, static_argnames=("n_ecs", "layout"))
+def _period_outputs(params, scen, table, plant_carry, cmd, win_start, n_ecs, layout):
+    """The controller inputs and the plant record after a period: host mode packs them, and
+    takes their shapes from this function's `eval_shape`, whose trace jit keeps (tracing the
+    period anew took 0.3 s of every host-mode call)."""
+    pc, x, _, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
+    return x, jax.vmap(lambda s: plant_frame(params, s))(pc[0])
 
 
 def _pad_rows(tree, n):
@@ -441,11 +450,10 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
     load_np = np.asarray(load)
     cmd = _merge(template_np, template_np, load_np)
     cmd_packer = Packer.of(cmd)
-    shape_x = jax.eval_shape(lambda pc: _period(params, scen, table, pc, cmd, n_ecs, layout, win_start)[1],
-                             plant_carry)
-    state = plant_carry[0]
+    shape_x, frame_like = _period_outputs.eval_shape(params, scen, table, plant_carry, cmd, win_start,
+                                                     n_ecs=n_ecs, layout=layout)
     b = load_np.shape[0]
-    out_like = {"x": shape_x, "frame": jax.eval_shape(jax.vmap(lambda s: plant_frame(params, s)), state),
+    out_like = {"x": shape_x, "frame": frame_like,
                 "relief_open": jax.ShapeDtypeStruct((b, 2), bool), "failed": jax.ShapeDtypeStruct((b,), bool)}
     out_packer = Packer.of(out_like)
     fdt = np.dtype(params.dt_s.dtype)

@@ -6,7 +6,8 @@ the brax / MJX speed tests: one JSON line per configuration.
         [--dtype float32 float64]      (each narrows the grid; --quick: x62df, batch 256, float32)
 
 Per configuration: engine, batch, dt, mode (fused/host), devices (count and kind), dtype,
-steps, compile seconds (first call minus a repeat call of the same shape), run seconds,
+steps, compile seconds (first call minus a repeat call of the same shape), run seconds
+(the better of two repeat calls),
 scenario-steps/s, aggregate real-time factor (simulated s x scenarios / wall s), the steady
 scenario-steps/s of a long run (a call with twice the horizon, minus the first) and the
 fixed cost of a call that leaves (batch packing, transfers, tables), us per
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import platform
 import resource
 import time
@@ -92,9 +94,13 @@ def measure(engine, batch, mode, devices, dtype, seconds, dt_s, ecs_period_s, ro
     t = time.perf_counter()
     es.simulate(spec, sc, **kw)
     first = time.perf_counter() - t
-    t = time.perf_counter()
-    res = es.simulate(spec, sc, **kw)
-    run_s = time.perf_counter() - t
+    # the better of two calls: on this shared machine one call in a few runs slow by
+    # half a second, which made the steady rate below (a difference of calls) meaningless
+    run_s = math.inf
+    for _ in range(2):
+        t = time.perf_counter()
+        res = es.simulate(spec, sc, **kw)
+        run_s = min(run_s, time.perf_counter() - t)
     steps = round(seconds / dt_s)
     # twice the horizon through the same compiled chunk: the extra time is the steady rate,
     # without the call's fixed cost (batch packing, transfers, tables)

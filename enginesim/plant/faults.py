@@ -70,8 +70,9 @@ class FaultTable:
     lookup: the K times at which any fault starts or ends (`breaks`, ascending, unused:
     inf) cut time into K + 1 segments, and row s of `rows` (K + 1, M) holds every kind's
     per-target mask (0/1) and value in segment s, laid out by `layout` (kind, mask column,
-    value column, n targets; a column of None where the step reads no such part, `PARTS`). Testing every window of every kind and target in every step
-    cost a seventh of the step; the lookup costs K compares and one row read.
+    value column, n targets; a column of None where the step reads no such part, `PARTS`).
+    Testing every window of every kind and target in every step cost a seventh of the step;
+    the lookup costs K compares and one row read.
 
     Sensor drift, value x (t - t_on) summed over the active windows, is stored per segment
     as slope S, reference R (the last window's onset) and offset Q so that it reads

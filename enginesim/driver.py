@@ -73,7 +73,8 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     plant carry (state, health, window buffers), the controller inputs at its end and the
     per-scenario relief-valve flags (B, 2) of the period."""
     state0, hl, bufs, cyc = plant_carry
-    step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i))
+    axis = plant.skip_axis("batch")
+    step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), axis_name="batch")
 
     def one(s, _):
         s = step_b(scen, s, cmd)

@@ -115,21 +115,27 @@ def test_start_air_breaks_away_from_every_angle(params32, x62):
 
 
 def scenarios(x62, params):
-    """Four different scenarios: standstill with start air, a start at 212 deg, two running
-    engines with different injection, one with faults and sensor noise."""
+    """Five different scenarios: standstill with start air, a start at 212 deg, two running
+    engines with different injection, one with faults and sensor noise, and one in gas
+    operation (gas admission valves and pilot injectors working)."""
     dt = params.dt_s.dtype
-    cases = [(0.0, 0.0, 0.0, True, ()), (212.0, 0.0, 0.02, True, ()),
-             (40.0, 60.0, 0.025, False, ((plant.faults.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),)),
-             (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),))]
-    st = [plant.init_state(params, crank_deg=a, speed_rpm=n) for a, n, _, _, _ in cases]
-    ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, dtype=dt) for _, _, d, sa, _ in cases]
-    sc = [plant.scenario_params(x62, params, seed=k, faults=f) for k, (_, _, _, _, f) in enumerate(cases)]
+    cases = [(0.0, 0.0, 0.0, True, (), False), (212.0, 0.0, 0.02, True, (), False),
+             (40.0, 60.0, 0.025, False, ((plant.faults.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),), False),
+             (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),), False),
+             (120.0, 90.0, 0.0, False, (), True)]
+    st = [plant.init_state(params, crank_deg=a, speed_rpm=n, gas=g) for a, n, _, _, _, g in cases]
+    ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, gas=g, pilot_dur_s=0.002 * g, dtype=dt)
+          for _, _, d, sa, _, g in cases]
+    sc = [plant.scenario_params(x62, params, seed=k, faults=c[4]) for k, c in enumerate(cases)]
     return st, ip, sc
 
 
 def test_batch_equals_single_runs_float64(params64, x62):
     """A scenario's results do not depend on the batch it runs in: each scenario of a mixed
-    batch equals its run alone, bit for bit in float64. "Alone" is a batch of two copies:
+    batch equals its run alone, bit for bit in float64. Alone, the warm diesel scenarios'
+    batches skip the start-air and gas valves' flows and the pilot injection, and read
+    their fault rows as one slice; in the mixed batch the others need all of them (the
+    step's batch-level skips). "Alone" is a batch of two copies:
     XLA compiles a batch of one (or an unbatched run) to scalar code whose transcendental
     functions round differently from the vector code (found by comparing batches of 1, 2
     and 4: only 1 differs), so the driver never runs fewer than two rows per device. The

@@ -11,9 +11,9 @@ from ..spec import FEEDBACK_GROUPS
 from .scenario import ScenarioParams, scenario_params
 from .signals import cylinder_pressure, signals
 from .state import CycleEval, PlantState, init_state
-from .step import prime, step
+from .step import prime, skip_axis, step
 
 __all__ = ["PlantParams", "PlantState", "PlantInputs", "CycleEval", "ScenarioParams", "FaultSlots",
            "FixedFuel", "Rollout", "make_params", "init_state", "nominal_inputs", "scenario_params",
            "fault_slots", "fixed_fuel", "fixed_fuel_control", "step", "run_chunk", "run_chunk_batch",
-           "rollout", "stack", "prime", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]
+           "rollout", "stack", "prime", "skip_axis", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]

@@ -18,7 +18,7 @@ from .inputs import PlantInputs
 from .params import PlantParams
 from .scenario import ScenarioParams
 from .state import PlantState
-from .step import prime, step
+from .step import prime, skip_axis, step
 
 
 class Rollout(NamedTuple):
@@ -34,14 +34,14 @@ def recordable(state: PlantState) -> PlantState:
     return dataclasses.replace(state, fb_ring=state.fb_ring[:0])
 
 
-def _chunk(params, scen, state, inputs, ctrl, n_records, every, control):
+def _chunk(params, scen, state, inputs, ctrl, n_records, every, control, batch_axis=None):
     state = prime(params, scen, state)
 
     def inner(carry, _):
         s, c, i = carry
         if control is not None:
             c, i = control(params, c, s, i)
-        return (step(params, scen, s, i), c, i), None
+        return (step(params, scen, s, i, batch_axis), c, i), None
 
     def outer(carry, _):
         carry, _ = lax.scan(inner, carry, None, length=every)
@@ -60,8 +60,8 @@ records): n_records x every steps; records is the state after every `every` step
 def run_chunk_batch(params, scen, states, inputs, ctrl, n_records, every, control):
     """`run_chunk` over a leading batch axis B of scen, states, inputs and ctrl; records
     come back as (B, n_records, ...)."""
-    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control))(
-        scen, states, inputs, ctrl)
+    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control, skip_axis("batch")),
+                    axis_name="batch")(scen, states, inputs, ctrl)
 
 
 def rollout(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
+from jax import lax
 
 from . import fuel, gas
 from .actuation import actuate
 from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
+from .faults import FaultRow
 from .fastmath import TWO_PI, take
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
@@ -36,10 +39,42 @@ def prime(params: PlantParams, scen: ScenarioParams, state: PlantState) -> Plant
     return dataclasses.replace(state, fault_seg=scen.table.segment(_time(params, state)))
 
 
-def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs) -> PlantState:
+def _anywhere(x, batch_axis):
+    """Whether x holds anywhere, and with a batch axis name (the step under
+    `jax.vmap(..., axis_name=batch_axis)`) in any scenario of the batch: an unbatched
+    predicate, so a `lax.cond` on it stays a branch (a batched one is a select of both)."""
+    x = jnp.any(x)
+    return x if batch_axis is None else lax.pmax(x.astype(jnp.int32), batch_axis) > 0
+
+
+def skip_axis(axis_name: str) -> str | None:
+    """The `batch_axis` for `step` under `jax.vmap(..., axis_name=axis_name)`: on CPU the
+    name, so the batch skips what none of its scenarios needs (a branch costs microseconds
+    there); elsewhere None, all computed: XLA's GPU conditional copies its predicate to
+    the host and waits for it, a stall in every step."""
+    return axis_name if jax.default_backend() == "cpu" else None
+
+
+def _faults(table, seg, batch_axis):
+    """The fault row of segment seg. Where every scenario of the batch is in the same
+    segment (none has a fault yet, or a sweep's faults share their times), the batch reads
+    it as one slice of the tables, not a row lookup per scenario (a gather: 6 % of the
+    step at batch 256); the same row either way."""
+    if batch_axis is None:
+        return table.at(seg)
+    first = lax.pmin(seg, batch_axis)
+    same = first == lax.pmax(seg, batch_axis)
+    return FaultRow(lax.cond(same, lambda: table.at(first).row, lambda: table.at(seg).row), table.layout)
+
+
+def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
+         batch_axis: str | None = None) -> PlantState:
+    """One step of dt. `batch_axis`: the name of the vmap axis the step runs under, if
+    any, so that work no scenario of the batch needs in this step is skipped for all of
+    them (`_anywhere`); the results are the same bits either way."""
     dt = params.dt_s
     t = _time(params, state)
-    faults = scen.table.at(state.fault_seg)
+    faults = _faults(scen.table, state.fault_seg, batch_axis)
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
@@ -50,22 +85,29 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     act = actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos)
 
     # 2. fuel systems: injectors at the current rail pressure, pumps, rails
-    inj_e, inj_v = fuel.injector_step(params.inj, state.rail_p, state.inj_elapsed, inputs.inj_soi,
-                                      inputs.inj_dur, local0[:, None], dphi, dt, act.inj_ok,
-                                      act.inj_stuck, act.inj_stuck_value)
+    def injectors(ip, p_rail, elapsed, soi, dur, ok, stuck, stuck_value):
+        """(elapsed after the step (C, N), volume injected per cylinder (C,)). The volume of
+        a rail no scenario injects from in this step (no command, no injector stuck open:
+        in diesel mode the pilot, in gas mode the main rail) is skipped: exact zeros."""
+        run = lambda: fuel.injector_step(ip, p_rail, elapsed, soi, dur, local0[:, None], dphi, dt, ok,
+                                         stuck, stuck_value)
+        fires = _anywhere((dur > 0.0) | (stuck & (stuck_value > 0.5)), batch_axis)
+        # XLA recomputes the injector curves inside every reduction that reads them (and
+        # folds a sum of sums into one reduction), so only this one reads the volumes
+        vol = lax.cond(fires, lambda: jnp.sum(run()[1], axis=1), lambda: jnp.zeros_like(local0))
+        return run()[0], vol
+
+    inj_e, inj_v = injectors(params.inj, state.rail_p, state.inj_elapsed, inputs.inj_soi, inputs.inj_dur,
+                             act.inj_ok, act.inj_stuck, act.inj_stuck_value)
     n_rel = state.omega / params.rated_omega
     v_in = jnp.sum(fuel.pump_flow(params.rail, n_rel, act.fcv_pct))
-    # the rail's draw from the per-cylinder masses: XLA recomputes the injector curves
-    # inside every reduction that reads them (and folds a sum of sums into one reduction of
-    # inj_v), so only one reduction reads inj_v
-    main_kg = jnp.sum(inj_v, axis=1) * params.rail.density
+    main_kg = inj_v * params.rail.density
     rail_p, relief = fuel.rail_step(params.rail, state.rail_p, v_in, jnp.sum(main_kg) / (params.rail.density * dt), dt)
     if params.pilot_rail is not None:
-        pil_e, pil_v = fuel.injector_step(params.pilot_inj, state.pilot_p, state.pil_elapsed, inputs.pil_soi,
-                                          inputs.pil_dur, local0[:, None], dphi, dt, act.pil_ok,
-                                          act.pil_stuck, act.pil_stuck_value)
+        pil_e, pil_v = injectors(params.pilot_inj, state.pilot_p, state.pil_elapsed, inputs.pil_soi,
+                                 inputs.pil_dur, act.pil_ok, act.pil_stuck, act.pil_stuck_value)
         pv_in = jnp.sum(fuel.pump_flow(params.pilot_rail, 1.0, act.pilot_fcv_pct))   # electric pump
-        pilot_kg = jnp.sum(pil_v, axis=1) * params.pilot_rail.density
+        pilot_kg = pil_v * params.pilot_rail.density
         pilot_p, p_relief = fuel.rail_step(params.pilot_rail, state.pilot_p, pv_in,
                                            jnp.sum(pilot_kg) / (params.pilot_rail.density * dt), dt)
     else:
@@ -108,7 +150,11 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     heat0_w, heat1_w = jnp.sum(state.heat_rate, axis=1), jnp.sum(heat1, axis=1)
     b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), heat0_w)
     b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), heat1_w)
-    mass1, temp1, p0, p1, flows = advance(params, state.mass, state.temp, b0, b1, res)
+    # the start-air and gas admission valves are shut in most steps of most runs: where
+    # they are in every scenario, the cylinders skip their (zero) flows (`rates`)
+    shut = ~_anywhere((sa_cda > 0.0) | (act.gav0 > 0.0) | (act.gav1 > 0.0), batch_axis)
+    gate = lambda terms, zeros: lax.cond(shut, lambda: zeros, terms)
+    mass1, temp1, p0, p1, flows = advance(params, state.mass, state.temp, b0, b1, res, gate)
     if params.gas is not None:
         # trapped fuel gas: admitted (times its quality), carried out with the outflow
         out_frac = sum(jnp.maximum(-f, 0.0) for f in flows) * dt / state.mass

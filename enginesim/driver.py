@@ -73,8 +73,10 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     plant carry (state, health, window buffers), the controller inputs at its end and the
     per-scenario relief-valve flags (B, 2) of the period."""
     state0, hl, bufs, cyc = plant_carry
-    axis = plant.skip_axis("batch")
-    step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), axis_name="batch")
+    # the vmap axis is named apart from the devices' mesh axis ("batch"), so the step's
+    # batch-wide predicates reduce over this device's rows, never across devices
+    axis = plant.skip_axis("scenarios")
+    step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), axis_name="scenarios")
 
     def one(s, _):
         s = step_b(scen, s, cmd)

@@ -60,8 +60,8 @@ records): n_records x every steps; records is the state after every `every` step
 def run_chunk_batch(params, scen, states, inputs, ctrl, n_records, every, control):
     """`run_chunk` over a leading batch axis B of scen, states, inputs and ctrl; records
     come back as (B, n_records, ...)."""
-    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control, skip_axis("batch")),
-                    axis_name="batch")(scen, states, inputs, ctrl)
+    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control,
+                                                skip_axis("scenarios")), axis_name="scenarios")(scen, states, inputs, ctrl)
 
 
 def rollout(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,

@@ -231,8 +231,10 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     shape = (shape or BatchShape()).fit(spec, scenarios)
     n_slots, n_commands = shape.fault_slots, shape.command_rows
     slots = [_slots(spec, s) for s in scenarios]
-    scen = plant.stack([plant.scenario_params(spec, params, seed=s.seed, faults=x, n_slots=n_slots,
-                                              n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
+    # the engine file's feedback and noise, built once for the batch
+    base = plant.scenario_params(spec, params)
+    scen = plant.stack([plant.scenario.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
+                                                   n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (building one is ~100 eager ops)
     initial = {}
     for s in scenarios:

@@ -91,6 +91,30 @@ def test_invalid_scenarios_name_scenario_and_field(x62, kw, expected):
     assert expected in msg
 
 
+def test_batch_params_equal_each_scenarios_own(x62, params32):
+    """make_batch builds the feedback and noise once and stacks repeated initial states by
+    index: the batch must hold, leaf for leaf and bit for bit, what `plant.scenario_params`
+    and `plant.init_state` give each scenario alone, in scenario order."""
+    scs = [es.Scenario(name=f"s{i}", duration_s=2.0, seed=100 + i,
+                       initial=es.Initial(speed_rpm=(0.0, 60.0)[i % 2], crank_deg=(0.0, 90.0)[i % 2]),
+                       faults=[SensorFault("rail_p_a", "offset", 0.1 * i, value=2.0)] * (i % 2))
+           for i in range(6)]
+    b = es.make_batch(x62, params32, scs)
+    for i, s in enumerate(scs):
+        slots = [row for f in s.faults for row in f.slots(x62)]
+        own = plant.scenario_params(x62, params32, seed=s.seed, faults=slots, n_slots=b.scen.faults.kind.shape[1],
+                                    n_windows=b.scen.table.n_windows)
+        state = plant.init_state(params32, crank_deg=s.initial.crank_deg, speed_rpm=s.initial.speed_rpm)
+        for got, want in zip(jax.tree.leaves((b.scen, b.state)), jax.tree.leaves((own, state))):
+            got, want = np.asarray(got)[i], np.asarray(want)
+            assert got.dtype == want.dtype and got.shape == want.shape
+            np.testing.assert_array_equal(got, want)
+    # rows of one repeated tree are copies, not views of one another
+    stacked = plant.stack([b.scen, b.scen])
+    stacked.fb_rise[0] += 1.0
+    assert not np.array_equal(stacked.fb_rise[0], stacked.fb_rise[1])
+
+
 def test_diesel_engine_rejects_gas(x92):
     for kw in (dict(faults=[GasSupplyTrip(t_on_s=1.0)]), dict(commands=[es.Command(t_s=0.0, fuel_mode="gas")]),
                dict(faults=[ActuatorFault("gas_valve", 1, "stuck_open", 1.0)])):

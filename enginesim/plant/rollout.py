@@ -87,5 +87,13 @@ def rollout(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs
 
 
 def stack(trees):
-    """Stack a list of pytrees (states, inputs, scenario params) into one batch."""
-    return jax.tree.map(lambda *xs: np.stack(xs), *trees)
+    """Stack a list of pytrees (states, inputs, scenario params) into one batch. A tree
+    that appears several times (one initial state for many scenarios) is stacked once and
+    repeated by index: stacking leaf by leaf costs per tree, and states hold ~40 leaves."""
+    trees = list(trees)
+    first = {}
+    index = np.asarray([first.setdefault(id(t), len(first)) for t in trees])
+    distinct = list({id(t): t for t in trees}.values())
+    if len(distinct) == len(trees):
+        return jax.tree.map(lambda *xs: np.stack(xs), *trees)
+    return jax.tree.map(lambda *xs: np.take(np.stack(xs), index, axis=0), *distinct)

@@ -2,6 +2,7 @@
 feedback characteristics, sensor noise, faults and the noise seed. Batched like the state."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -60,9 +61,18 @@ def scenario_params(spec: EngineSpec, params: PlantParams, *, seed: int = 0, fau
     groups = channel_groups(spec.n_cyl)
     pick = lambda xs: np.asarray(xs)[groups]
     noise = [s.noise * noise_scale for s, _ in spec.sensor_channels()]
-    return ScenarioParams(
-        seed=np.asarray(np.uint32(seed % 2 ** 32)), fb_delay=np.asarray(pick(delay), np.int32),
+    base = ScenarioParams(
+        seed=None, fb_delay=np.asarray(pick(delay), np.int32),
         fb_rise=np.asarray(pick(rise), dtype), fb_fall=np.asarray(pick(fall), dtype),
-        fb_step=np.asarray(pick(step), dtype), sensor_noise=np.asarray(noise, dtype),
-        faults=fault_slots(faults, n_slots, dtype),
-        table=fault_table(faults, target_counts(params), n_windows, dtype, n_breaks=2 * n_slots))
+        fb_step=np.asarray(pick(step), dtype), sensor_noise=np.asarray(noise, dtype), faults=None, table=None)
+    return with_faults(base, params, seed=seed, faults=faults, n_slots=n_slots, n_windows=n_windows)
+
+
+def with_faults(base: ScenarioParams, params: PlantParams, *, seed: int = 0, faults=(), n_slots: int = 8,
+                n_windows: int = 2) -> ScenarioParams:
+    """base with this seed and these fault tuples (`scenario_params`): a batch of scenarios
+    with the engine file's feedback and noise builds those once and this per scenario."""
+    dtype = params.dt_s.dtype
+    return dataclasses.replace(base, seed=np.asarray(np.uint32(seed % 2 ** 32)),
+                               faults=fault_slots(faults, n_slots, dtype),
+                               table=fault_table(faults, target_counts(params), n_windows, dtype, n_breaks=2 * n_slots))

@@ -76,12 +76,20 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     # the vmap axis is named apart from the devices' mesh axis ("batch"), so the step's
     # batch-wide predicates reduce over this device's rows, never across devices
     axis = plant.skip_axis("scenarios")
-    step_b = jax.vmap(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), axis_name="scenarios")
+    # the steps run on the batch held batch-last (`plant.lastwise`), the feedback ring and
+    # the fault tables batch-first where they lie (a batch-last copy of the tables, made
+    # once a chunk, was slower); the period's ends see batch-first trees
+    held = plant.Layout.of(state0, first=("fb_ring",))
+    args = (plant.Layout.of(scen, first=("table.rows",)), held, plant.Layout.of(cmd))
+    step_l = plant.lastwise(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), args, held,
+                      state0.step.shape[0], axis)
+    scen_l, cmd_l = args[0].held(scen), args[2].held(cmd)
 
-    def one(s, _):
-        s = step_b(scen, s, cmd)
+    def one(c, _):
+        c = step_l(scen_l, c, cmd_l)
+        s = held.tree(c)            # only what the records read is transposed (XLA drops the rest)
         ys = tuple(jax.vmap(lambda x: _resolved_vector(params, x, sig))(s) for sig in layout.signals)
-        return s, (ys, s.relief > 0.0)
+        return c, (ys, s.relief > 0.0)
 
     # a failed scenario goes back to its state at the period's start; of the feedback ring
     # (most of the state) only the slots the period writes are kept for that (a period
@@ -91,7 +99,8 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     d = state0.fb_ring.shape[1]
     slots = jnp.mod(state0.step[:, None] + jnp.arange(n_ecs)[None, :], d)             # (B, n_ecs)
     saved = jnp.take_along_axis(state0.fb_ring, slots[:, :, None], axis=1)
-    state, (ys, relief) = lax.scan(one, state0, None, length=n_ecs)
+    state, (ys, relief) = lax.scan(one, held.held(state0), None, length=n_ecs)
+    state = held.tree(state)
     ok = jax.vmap(healthy)(state) & ~hl.failed
     newly = ~ok & ~hl.failed
     rows = jnp.broadcast_to(jnp.arange(slots.shape[0])[:, None], slots.shape)

@@ -10,7 +10,7 @@ from enginesim import plant
 from enginesim.plant.mechanics import induced_torque
 from enginesim.plant.params import RPM
 
-from helpers import frozen_receivers, internal_energy, replace, run
+from helpers import frozen_receivers, internal_energy, mixed_scenarios, replace, run
 
 
 def closed_valves(inputs):
@@ -114,22 +114,6 @@ def test_start_air_breaks_away_from_every_angle(params32, x62):
     assert np.all(speed > 5.0), speed
 
 
-def scenarios(x62, params):
-    """Five different scenarios: standstill with start air, a start at 212 deg, two running
-    engines with different injection, one with faults and sensor noise, and one in gas
-    operation (gas admission valves and pilot injectors working)."""
-    dt = params.dt_s.dtype
-    cases = [(0.0, 0.0, 0.0, True, (), False), (212.0, 0.0, 0.02, True, (), False),
-             (40.0, 60.0, 0.025, False, ((plant.faults.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),), False),
-             (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),), False),
-             (120.0, 90.0, 0.0, False, (), True)]
-    st = [plant.init_state(params, crank_deg=a, speed_rpm=n, gas=g) for a, n, _, _, _, g in cases]
-    ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, gas=g, pilot_dur_s=0.002 * g, dtype=dt)
-          for _, _, d, sa, _, g in cases]
-    sc = [plant.scenario_params(x62, params, seed=k, faults=c[4]) for k, c in enumerate(cases)]
-    return st, ip, sc
-
-
 def test_batch_equals_single_runs_float64(params64, x62):
     """A scenario's results do not depend on the batch it runs in: each scenario of a mixed
     batch equals its run alone, bit for bit in float64. Alone, the warm diesel scenarios'
@@ -140,7 +124,7 @@ def test_batch_equals_single_runs_float64(params64, x62):
     functions round differently from the vector code (found by comparing batches of 1, 2
     and 4: only 1 differs), so the driver never runs fewer than two rows per device. The
     unbatched run agrees within 1e-11 of each signal's scale; integer state exactly."""
-    states, inputs, scens = scenarios(x62, params64)
+    states, inputs, scens = mixed_scenarios(x62, params64)
     _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100, scen=plant.stack(scens))
     for i, (s, ip, sc) in enumerate(zip(states, inputs, scens)):
         _, alone = run(params64, plant.stack([s] * 2), plant.stack([ip] * 2), 2000, every=100,

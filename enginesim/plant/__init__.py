@@ -4,6 +4,7 @@ mechanics, feedback, sensors, evaluation."""
 from . import faults, kinematics
 from .faults import FaultSlots, fault_slots
 from .inputs import PlantInputs, nominal_inputs
+from .lastwise import Layout, lastwise
 from .openloop import FixedFuel, fixed_fuel, fixed_fuel_control
 from .params import PlantParams, make_params
 from .rollout import Rollout, rollout, run_chunk, run_chunk_batch, stack
@@ -16,4 +17,4 @@ from .step import prime, skip_axis, step
 __all__ = ["PlantParams", "PlantState", "PlantInputs", "CycleEval", "ScenarioParams", "FaultSlots",
            "FixedFuel", "Rollout", "make_params", "init_state", "nominal_inputs", "scenario_params",
            "fault_slots", "fixed_fuel", "fixed_fuel_control", "step", "run_chunk", "run_chunk_batch",
-           "rollout", "stack", "prime", "skip_axis", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]
+           "rollout", "stack", "prime", "skip_axis", "Layout", "lastwise", "signals", "cylinder_pressure", "faults", "kinematics", "FEEDBACK_GROUPS"]

@@ -170,10 +170,12 @@ fault_rows = st.lists(st.tuples(st.sampled_from([plant.faults.CCM_DROPOUT, plant
 def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
     """The per-kind tables the step reads give the same masks and values as matching
     every slot against every target (a later slot wins where two overlap), for the parts
-    the table holds; it holds those the step reads."""
+    the table holds; it holds those the step reads. Segment 0, before the first break,
+    is a row of zeros (the step uses zeros there without reading the table)."""
     faults = [(k, tg, on, on + dur, v) for k, tg, on, dur, v in rows]
     w = max(2, plant.faults.windows_needed(faults))
     sc = plant.scenario_params(x62, params32, faults=faults, n_windows=w)
+    assert not np.any(np.asarray(sc.table.rows)[0])
     counts = plant.faults.target_counts(params32)
     for kind in (plant.faults.CCM_DROPOUT, plant.faults.SENSOR_LOSS, plant.faults.SENSOR_OFFSET,
                  plant.faults.ACT_STUCK):
@@ -184,6 +186,13 @@ def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
             np.testing.assert_array_equal(np.asarray(mask), ref_mask)
         if value is not None:
             np.testing.assert_array_equal(np.asarray(value), ref_value.astype(np.float32))
+
+
+def test_fault_table_rejects_a_window_open_from_minus_infinity(params32):
+    """Segment 0 would not be fault-free; scenarios never give one (t_on_s >= 0)."""
+    with pytest.raises(ValueError, match="finite"):
+        plant.faults.fault_table([(plant.faults.CCM_DROPOUT, 0, -np.inf, 1.0, 0.0)],
+                                 plant.faults.target_counts(params32))
 
 
 drift_rows = st.lists(st.tuples(st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),

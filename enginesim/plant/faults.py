@@ -142,6 +142,10 @@ def fault_table(faults, counts: dict, n_windows: int = 2, dtype=jnp.float32, n_b
     break times (two per fault slot hold any faults that fit the slots)."""
     if windows_needed(faults) > n_windows:
         raise ValueError(f"more than {n_windows} faults of one kind on one target")
+    # a window opens at a finite time, so segment 0 (before the first break) has none open
+    # and its row is zeros: the step counts on that (`step._faults`)
+    if any(k != NONE and not np.isfinite(on) for k, _, on, _, _ in faults):
+        raise ValueError("a fault's t_on must be finite")
     rows = [(int(k), max(int(tg), 0), *np.asarray((on, off, v), dtype)) for k, tg, on, off, v in faults if k != NONE]
     # the breaks in the step's dtype, so that the step's `t >= break` agrees with the
     # windows' `t >= t_on` and `t < t_off` in that dtype

@@ -57,14 +57,19 @@ def skip_axis(axis_name: str) -> str | None:
 
 def _faults(table, seg, batch_axis):
     """The fault row of segment seg. Where every scenario of the batch is in the same
-    segment (none has a fault yet, or a sweep's faults share their times), the batch reads
-    it as one slice of the tables, not a row lookup per scenario (a gather: 6 % of the
-    step at batch 256); the same row either way."""
+    segment (a sweep's faults share their times), the batch reads it as one slice of the
+    tables, not a row lookup per scenario (a gather: 6 % of the step at batch 256); where
+    every one is in segment 0 (no fault has started yet), the row is zeros
+    (`faults.fault_table`) and nothing is read: on the batch held batch-last
+    (`lastwise`) the lookup and its transpose were a tenth of the step. The same row
+    whichever way it is found."""
     if batch_axis is None:
         return table.at(seg)
-    first = lax.pmin(seg, batch_axis)
-    same = first == lax.pmax(seg, batch_axis)
-    return FaultRow(lax.cond(same, lambda: table.at(first).row, lambda: table.at(seg).row), table.layout)
+    first, last = lax.pmin(seg, batch_axis), lax.pmax(seg, batch_axis)
+    which = jnp.where(last == 0, 0, jnp.where(first == last, 1, 2))
+    row = lax.switch(which, [lambda: jnp.zeros(table.rows.shape[-1:], table.rows.dtype),
+                             lambda: table.at(first).row, lambda: table.at(seg).row])
+    return FaultRow(row, table.layout)
 
 
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,

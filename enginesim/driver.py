@@ -82,7 +82,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     held = plant.Layout.of(state0, first=("fb_ring",))
     args = (plant.Layout.of(scen, first=("table.rows",)), held, plant.Layout.of(cmd))
     step_l = plant.lastwise(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), args, held,
-                      state0.step.shape[0], axis)
+                            state0.step.shape[0], axis)
     scen_l, cmd_l = args[0].held(scen), args[2].held(cmd)
 
     def one(c, _):

@@ -218,11 +218,9 @@ def lastwise(fun, in_layouts: tuple, out_layout: Layout, n: int, axis_name: str 
         out = ev.jaxpr(closed.jaxpr, closed.consts, args)
         held = []
         for (x, t), want, s in zip(out, out_layout.tags, out_layout.shapes):
-            if t is None:
-                x = jnp.broadcast_to(x, (n,) + s.shape) if want == "F" else lax.broadcast_in_dim(
-                    x, s.shape + (n,), tuple(range(len(s.shape))))
-            else:
-                x = _first(x, t) if want == "F" else _last(x, t)
+            if t != want:           # batch-last (an unbatched value broadcast), then as wanted
+                x = _full_last(x, t, s.shape, n)
+                x = _first(x, "L") if want == "F" else x
             held.append(x)
         return held
     return g

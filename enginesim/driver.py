@@ -38,6 +38,9 @@ from .scenario import BatchShape, ScenarioError, make_batch
 from .spec import EngineSpec
 
 MODES = ("fused", "host")
+# rows a CPU device steps at once (`_by_tiles`): 2048 rows per device ran 1.27x faster in
+# tiles of 256 and 1.35x in tiles of 128; at 128 rows, tiles of 64 were 8 % slower
+TILE_ROWS_CPU = 128
 
 
 @jax.tree_util.register_dataclass
@@ -162,21 +165,53 @@ def _sample(frame, cmd, status, relief, failed):
             "relief_open": relief, "failed": failed}
 
 
-@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout", "mesh"))
+@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout", "tile", "mesh"))
 def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
-                 per_record, n_ecs, layout, mesh=None):
+                 per_record, n_ecs, layout, tile=None, mesh=None):
     """n_records records of per_record ECS periods. On several devices (`mesh`) each runs
     its own rows as an independent program (shard_map): the batch-wide program GSPMD made
     of it exchanged data between the devices every ECS period (the batch's time from row 0,
-    the cycle ring's scatter), so each device waited for the other."""
-    run = partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
-                  n_ecs=n_ecs, layout=layout)
+    the cycle ring's scatter), so each device waited for the other. Each device runs its
+    rows `tile` at a time (`_by_tiles`)."""
+    run = _by_tiles(partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
+                            n_ecs=n_ecs, layout=layout), tile, out_axes=(0, 1), carried=(0, 5))
     if mesh is None:
         return run(params, scen, table, template, load_scale, win_start, carry)
     rows = PartitionSpec("batch")
     return jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec(),) + (rows,) * 6,
                          out_specs=(rows, PartitionSpec(None, "batch")), check_vma=False)(
         params, scen, table, template, load_scale, win_start, carry)
+
+
+def _by_tiles(fn, tile, out_axes, carried):
+    """fn(params, *rows) run on `tile` rows at a time, one tile after the other, for a
+    device's rows (a multiple of tile; None: all at once, no loop). On CPU the step's
+    intermediates for a few hundred rows outgrow the core's L2 cache: x62df batch 4096 on
+    two devices (2048 rows each) ran 1.36x faster in tiles of 128 rows than untiled.
+    out_axes: per output (a prefix of its tree), the axis its rows lie on. carried:
+    (output, argument) indices of the output that updates an argument of the same shapes
+    (the plant's carry), which the loop then updates in place instead of writing a copy
+    (host mode, a dispatch per ECS period, lost 10 % to that copy)."""
+    def run(params, *rows):
+        n = jax.tree.leaves(rows)[0].shape[0]
+        if tile is None:
+            return fn(params, *rows)
+        out_i, arg_i = carried
+        shapes = jax.eval_shape(lambda r: fn(params, *r), jax.tree.map(lambda x: x[:tile], rows))
+        full = tuple(rows[arg_i] if i == out_i else
+                     jax.tree.map(lambda x, ax=ax: jnp.zeros(x.shape[:ax] + (n,) + x.shape[ax + 1:], x.dtype), sh)
+                     for i, (ax, sh) in enumerate(zip(out_axes, shapes)))
+
+        def body(i, outs):
+            args = rows[:arg_i] + (outs[out_i],) + rows[arg_i + 1:]
+            o = fn(params, *jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, i * tile, tile, 0), args))
+            return tuple(jax.tree.map(lambda a, b: lax.dynamic_update_slice_in_dim(a, b, i * tile, ax), fa, fo)
+                         for ax, fa, fo in zip(out_axes, outs, o))
+        # a trip count XLA cannot see: one loop body, the same for one tile or many, so a
+        # scenario's bits cannot depend on how many tiles its batch needs (lax.map over
+        # reshaped tiles rounded differently from the untiled program on one device)
+        return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n // tile)), body, full)
+    return run
 
 
 def _primed(params, scen, plant_carry):
@@ -204,13 +239,14 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
     return lax.scan(record, carry, None, length=n_records)
 
 
-@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "mesh"), donate_argnames=("plant_carry",))
+@partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "tile", "mesh"), donate_argnames=("plant_carry",))
 def _host_period(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout,
-                 packers, mesh=None):
+                 packers, tile=None, mesh=None):
     """Host mode: one dispatch per ECS period, one array in (the packed commands) and one
     out (the packed controller inputs, plant record, relief and failure flags); on several
-    devices each runs its own rows (as `_fused_chunk`)."""
-    run = partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers)
+    devices each runs its own rows, `tile` at a time (as `_fused_chunk`)."""
+    run = _by_tiles(partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers), tile, out_axes=(0, 0),
+                    carried=(0, 5))
     if mesh is None:
         return run(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in)
     rows = PartitionSpec("batch")
@@ -286,7 +322,8 @@ def event_codes(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, contr
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
              record_hz: float = 100.0, mode: str = "fused", devices=None, progress=None,
              dtype="float32", chunk_s: float = 10.0, windows=(), out=None,
-             max_batch: int | None = None, shape: BatchShape | None = None, out_part: str = "part") -> Results:
+             max_batch: int | None = None, shape: BatchShape | None = None, out_part: str = "part",
+             tile_rows: int | None = None) -> Results:
     """Run scenarios against a controller (default: the reference ECS).
 
     mode "fused" traces `controller.step` into the plant scan (pure JAX); "host" calls it
@@ -299,7 +336,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     what fits in a quarter of the memory); larger batches run as equal sub-batches through
     one compiled program, with the same results. `shape`: an `es.BatchShape` to pad to
     (rows per sub-batch, fault slots, ...), so that batches of different sizes share one
-    compiled program. `out_part`: the name prefix of the streamed timeseries parts."""
+    compiled program. `out_part`: the name prefix of the streamed timeseries parts.
+    `tile_rows`: the most rows a device steps at once (its rows then run tile after tile;
+    default 128 on CPU, where larger tiles outgrow the cache, all rows on other devices);
+    results do not depend on it."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     if mode not in MODES:
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -341,17 +381,19 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     # with at least two rows per device: XLA compiles a batch of one to scalar code that
     # rounds differently from the vector code of larger batches; from two up a scenario's
     # results do not depend on its batch, bit for bit, so a replay alone reproduces it
-    rows = max(-(-min(len(batch.names), max_batch) // len(devs)), 2) * len(devs)
+    per_dev = max(-(-min(len(batch.names), max_batch) // len(devs)), 2)
     if shape.rows is not None:
         if shape.rows < min(len(batch.names), max_batch):
             raise ScenarioError(f"shape.rows: {shape.rows} rows hold fewer than the "
                                 f"{min(len(batch.names), max_batch)} scenarios of a batch")
-        rows = max(rows, -(-shape.rows // len(devs)) * len(devs))
+        per_dev = max(per_dev, -(-shape.rows // len(devs)))
+    per_dev, tile = _tiling(per_dev, devs, tile_rows)
+    rows = per_dev * len(devs)
     for k, first in enumerate(range(0, len(batch.names), max_batch)):
         group = batch if max_batch >= len(batch.names) else make_batch(
             spec, params, batch.scenarios[first:first + max_batch], shape=shape)
-        c, f, w = _run_group(spec, params, group, controller, devs, rows, windows, sink, first, mode, dtype, dt_s,
-                             n_ecs, per_record, n_total, n_chunk, lambda n, k=k: bar(k * n_total + n))
+        c, f, w = _run_group(spec, params, group, controller, devs, rows, tile, windows, sink, first, mode, dtype,
+                             dt_s, n_ecs, per_record, n_total, n_chunk, lambda n, k=k: bar(k * n_total + n))
         cycles += c
         failures.update(f)
         crank.append(w)
@@ -362,7 +404,24 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
                    mode_names=dict(getattr(controller, "mode_names", {})),
                    run={"mode": mode, "ecs_period_s": ecs_period_s, "record_hz": record_hz,
                         "dtype": str(params.dt_s.dtype), "devices": len(devs), "device_kind": devs[0].device_kind,
-                        "wall_s": wall_s, "controller": type(controller).__name__, "max_batch": max_batch})
+                        "wall_s": wall_s, "controller": type(controller).__name__, "max_batch": max_batch,
+                        "tile_rows": tile or per_dev})
+
+
+def _tiling(per_dev, devs, tile_rows):
+    """(rows per device, rows per tile or None): the rows padded to a whole number of equal
+    tiles of at most tile_rows (at least 2 rows each, as a batch: see simulate)."""
+    if tile_rows is None:
+        tile_rows = TILE_ROWS_CPU if devs[0].platform == "cpu" else None
+    elif isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 2:
+        raise ScenarioError(f"tile_rows: expected an integer of at least 2, got {tile_rows!r}")
+    if tile_rows is None:
+        return per_dev, None
+    if per_dev <= tile_rows:
+        return per_dev, per_dev
+    n = -(-per_dev // tile_rows)
+    tile = -(-per_dev // n)
+    return n * tile, tile
 
 
 def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
@@ -379,7 +438,7 @@ def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
     return max(8, int(share * mem / per))
 
 
-def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, mode, dtype, dt_s, n_ecs,
+def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, offset, mode, dtype, dt_s, n_ecs,
                per_record, n_total, n_chunk, bar):
     """One (sub-)batch of n_real scenarios on b rows; its records go to the sink at `offset`.
     Returns its cycle rows, failures and crank-window buffers."""
@@ -440,7 +499,7 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
         while done < n_total:
             carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
                                       controller=controller, n_records=n_chunk, per_record=per_record,
-                                      n_ecs=n_ecs, layout=layout, mesh=mesh)
+                                      n_ecs=n_ecs, layout=layout, tile=tile, mesh=mesh)
             if pending:
                 collect(*pending)
             pending = (done, rec, carry[0][3], carry[0][0].cycle.cycles)
@@ -449,14 +508,15 @@ def _run_group(spec, params, batch, controller, devs, b, windows, sink, offset, 
         plant_carry = carry[0]
     else:
         plant_carry = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,
-                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take, mesh)
+                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take,
+                                 tile, mesh)
     state, hl, bufs, _ = plant_carry
     failures = _failures(params, batch, state, hl, n_real, n_ecs)
     return cycles.rows(), failures, [np.asarray(buf)[:n_real] for buf in bufs]
 
 
 def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
-               per_record, n_ecs, layout, bar, n_chunk, cycles, take, mesh):
+               per_record, n_ecs, layout, bar, n_chunk, cycles, take, tile, mesh):
     """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
@@ -474,7 +534,8 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
     for k in range(n_total * per_record):
         cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
         plant_carry, out = _host_period(params, scen, table, template_b, load, win_start, plant_carry, cmd_in,
-                                        n_ecs=n_ecs, layout=layout, packers=(cmd_packer, out_packer), mesh=mesh)
+                                        n_ecs=n_ecs, layout=layout, packers=(cmd_packer, out_packer), tile=tile,
+                                        mesh=mesh)
         out = out_packer.unpack(np.asarray(out), np)
         t = (k + 1) * n_ecs * dt
         ctrl, new = controller.step(ctrl, out["x"], t)

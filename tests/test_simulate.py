@@ -279,12 +279,40 @@ def test_sub_batches_give_the_same_results(fused):
     assert _fused_chunk._cache_size() == size
 
 
-def test_one_device_equals_all_devices(fused):
+@pytest.fixture(scope="module")
+def one_device():
+    return es.simulate("x62df", mixed(), windows=[WIN], devices=1)
+
+
+def test_one_device_equals_all_devices(fused, one_device):
     """Each device runs its rows as a program of its own: one device gives the same traces
     within float32 round-off (a separately compiled program rounds differently, as in host
     mode), the same events and the same cycles."""
     if len(jax.local_devices()) < 2:
         pytest.skip("one local device")
-    one = es.simulate("x62df", mixed(), windows=[WIN], devices=1)
-    assert one.manifest()["devices"] == 1 and fused.manifest()["devices"] >= 2
-    assert_same_within_round_off(one, fused)
+    assert one_device.manifest()["devices"] == 1 and fused.manifest()["devices"] >= 2
+    assert_same_within_round_off(one_device, fused)
+
+
+def test_tiles_give_the_same_results(one_device):
+    """tile_rows 2: the device runs its four rows as two tiles of two, one after the other;
+    every table equals the run of all four at once, bit for bit (a loop of one tile kept as
+    a loop: without that, one device's untiled program rounded differently)."""
+    res = es.simulate("x62df", mixed(), windows=[WIN], devices=1, tile_rows=2)
+    assert res.manifest()["tile_rows"] == 2 and one_device.manifest()["tile_rows"] == 4
+    for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
+        pd.testing.assert_frame_equal(getattr(res, name)(), getattr(one_device, name)())
+
+
+@pytest.mark.parametrize("per_dev, limit, expect", [(4, 128, (4, 4)), (128, 128, (128, 128)),
+                                                    (300, 128, (300, 100)), (257, 128, (258, 86)),
+                                                    (2048, 128, (2048, 128))])
+def test_rows_are_padded_to_equal_tiles(per_dev, limit, expect):
+    """Rows per device padded to the fewest equal tiles of at most tile_rows rows."""
+    from enginesim.driver import _tiling
+    assert _tiling(per_dev, jax.local_devices(backend="cpu"), limit) == expect
+
+
+def test_bad_tile_rows_is_one_clear_error():
+    with pytest.raises(es.ScenarioError, match="tile_rows: expected an integer of at least 2, got 1"):
+        es.simulate("x62df", mixed()[:1], tile_rows=1)

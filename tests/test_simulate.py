@@ -294,14 +294,16 @@ def test_one_device_equals_all_devices(fused, one_device):
     assert_same_within_round_off(one_device, fused)
 
 
-def test_tiles_give_the_same_results(one_device):
-    """tile_rows 2: the device runs its four rows as two tiles of two, one after the other;
-    every table equals the run of all four at once, bit for bit (a loop of one tile kept as
-    a loop: without that, one device's untiled program rounded differently)."""
-    res = es.simulate("x62df", mixed(), windows=[WIN], devices=1, tile_rows=2)
-    assert res.manifest()["tile_rows"] == 2 and one_device.manifest()["tile_rows"] == 4
+@pytest.mark.parametrize("mode", ["fused", "host"])
+def test_tiles_give_the_same_results(one_device, mode):
+    """tile_rows 2: the device runs its four rows as two tiles of two, one after the other
+    (in host mode each period, the carry updated in place); every table equals the run of
+    all four at once, bit for bit (a lax.map over reshaped tiles rounded differently)."""
+    whole = one_device if mode == "fused" else es.simulate("x62df", mixed(), windows=[WIN], devices=1, mode=mode)
+    res = es.simulate("x62df", mixed(), windows=[WIN], devices=1, tile_rows=2, mode=mode)
+    assert res.manifest()["tile_rows"] == 2 and whole.manifest()["tile_rows"] == 4
     for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
-        pd.testing.assert_frame_equal(getattr(res, name)(), getattr(one_device, name)())
+        pd.testing.assert_frame_equal(getattr(res, name)(), getattr(whole, name)())
 
 
 @pytest.mark.parametrize("per_dev, limit, expect", [(4, 128, (4, 4)), (128, 128, (128, 128)),

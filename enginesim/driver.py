@@ -38,8 +38,8 @@ from .scenario import BatchShape, ScenarioError, make_batch
 from .spec import EngineSpec
 
 MODES = ("fused", "host")
-# rows a CPU device steps at once (`_by_tiles`): 2048 rows per device ran 1.27x faster in
-# tiles of 256 and 1.35x in tiles of 128; at 128 rows, tiles of 64 were 8 % slower
+# rows a CPU device steps at once (`_by_tiles`): 2048 rows per device ran 1.36x faster in
+# tiles of 128 (1.27x in tiles of 256); at 128 rows, tiles of 64 and 32 were 4 % and 9 % slower
 TILE_ROWS_CPU = 128
 
 
@@ -417,8 +417,6 @@ def _tiling(per_dev, devs, tile_rows):
         raise ScenarioError(f"tile_rows: expected an integer of at least 2, got {tile_rows!r}")
     if tile_rows is None:
         return per_dev, None
-    if per_dev <= tile_rows:
-        return per_dev, per_dev
     n = -(-per_dev // tile_rows)
     tile = -(-per_dev // n)
     return n * tile, tile

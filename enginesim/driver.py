@@ -71,10 +71,21 @@ def _where_b(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(jnp.reshape(mask, (-1,) + (1,) * (x.ndim - 1)), x, y), a, b)
 
 
-def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
+def _ring_saved(state, n_ecs):
+    """What the feedback ring holds (B, n_ecs, N) in the slots the next n_ecs steps write."""
+    slots = lax.rem(state.step[:, None] + jnp.arange(n_ecs, dtype=state.step.dtype)[None, :],
+                    jnp.asarray(state.fb_ring.shape[1], state.step.dtype))        # steps count from 0
+    return jnp.take_along_axis(state.fb_ring, slots[:, :, None], axis=1, mode="promise_in_bounds")
+
+
+def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, saved=None):
     """One ECS period of plant steps with held commands, for the batch. Returns the new
     plant carry (state, health, window buffers), the controller inputs at its end and the
-    per-scenario relief-valve flags (B, 2) of the period."""
+    per-scenario relief-valve flags (B, 2) of the period. saved: `_ring_saved` of the
+    period's start state, taken by the caller at the end of the period before (None: taken
+    here). Taken here, in a loop over periods, its read of the ring at the start made XLA
+    copy the whole ring (B, D, N) twice a period, for the steps to update it in place:
+    8 % of a fused run (x62df batch 256)."""
     state0, hl, bufs, cyc = plant_carry
     # the vmap axis is named apart from the devices' mesh axis ("batch"), so the step's
     # batch-wide predicates reduce over this device's rows, never across devices
@@ -101,7 +112,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start):
     # slots in the loop, before each step writes them, made XLA copy the ring every step)
     d = state0.fb_ring.shape[1]
     slots = jnp.mod(state0.step[:, None] + jnp.arange(n_ecs)[None, :], d)             # (B, n_ecs)
-    saved = jnp.take_along_axis(state0.fb_ring, slots[:, :, None], axis=1)
+    saved = _ring_saved(state0, n_ecs) if saved is None else saved
     state, (ys, relief) = lax.scan(one, held.held(state0), None, length=n_ecs)
     state = held.tree(state)
     ok = jax.vmap(healthy)(state) & ~hl.failed
@@ -222,21 +233,24 @@ def _primed(params, scen, plant_carry):
 
 def _fused_rows(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
                 per_record, n_ecs, layout):
-    carry = (_primed(params, scen, carry[0]),) + tuple(carry[1:])
+    plant_carry = _primed(params, scen, carry[0])
+    carry = (plant_carry, _ring_saved(plant_carry[0], n_ecs)) + tuple(carry[1:])
 
     def ecs_period(carry, _):
-        plant_carry, ctrl, cmd = carry
-        plant_carry, x, relief, t = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
+        plant_carry, saved, ctrl, cmd = carry
+        plant_carry, x, relief, t = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start,
+                                            saved)
         ctrl, new = controller.step(ctrl, x, t)
-        return (plant_carry, ctrl, _merge(template, new, load_scale)), relief
+        return (plant_carry, _ring_saved(plant_carry[0], n_ecs), ctrl, _merge(template, new, load_scale)), relief
 
     def record(carry, _):
         carry, relief = lax.scan(ecs_period, carry, None, length=per_record)
-        (state, hl, _, _), ctrl, cmd = carry
+        (state, hl, _, _), _, ctrl, cmd = carry
         frame = jax.vmap(lambda s: plant_frame(params, s))(state)
         return carry, _sample(frame, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
 
-    return lax.scan(record, carry, None, length=n_records)
+    carry, records = lax.scan(record, carry, None, length=n_records)
+    return (carry[0],) + carry[2:], records
 
 
 @partial(jax.jit, static_argnames=("n_ecs", "layout", "packers", "tile", "mesh"), donate_argnames=("plant_carry",))

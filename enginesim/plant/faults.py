@@ -93,12 +93,26 @@ class FaultTable:
         return FaultRow(lax.dynamic_index_in_dim(self.rows, seg, axis=0, keepdims=False), self.layout)
 
     def active(self, t, kind: int):
-        """`FaultRow.active` at time t."""
-        return self.at(self.segment(t)).active(kind)
+        """`FaultRow.active` at time t. Only the kind's columns are looked up: a lookup of
+        the whole row per scenario (the driver's, once an ECS period) was a scalar gather
+        of M values, 1.5 % of a fused run."""
+        m, v, n = _columns(self.layout, kind)
+        seg = self.segment(t)
+        pick = lambda c: None if c is None else lax.dynamic_index_in_dim(self.rows[:, c:c + n], seg, 0, False)
+        mask, value = pick(m), pick(v)
+        return (None if mask is None else mask > 0.5), value
 
     def drift(self, t):
         """`FaultRow.drift` at time t."""
         return self.at(self.segment(t)).drift(t)
+
+
+def _columns(layout, kind: int):
+    """(mask column, value column, count) of a fault kind in a table's row (`FaultTable.layout`)."""
+    for k, m, v, n in layout[:-1]:
+        if k == kind:
+            return m, v, n
+    raise KeyError(kind)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,11 +125,8 @@ class FaultRow:
         """(mask (n,), value (n,)): which targets have an active fault of this kind, and its
         value (0 where none; where windows overlap, the later slot's); None for a part the
         table does not hold (`PARTS`)."""
-        row = self.row
-        for k, m, v, n in self.layout[:-1]:
-            if k == kind:
-                return (None if m is None else row[m:m + n] > 0.5), (None if v is None else row[v:v + n])
-        raise KeyError(kind)
+        m, v, n = _columns(self.layout, kind)
+        return (None if m is None else self.row[m:m + n] > 0.5), (None if v is None else self.row[v:v + n])
 
     def drift(self, t):
         """(n,) sum over active drift windows of value x (t - t_on) at time t (in the segment)."""

@@ -45,7 +45,7 @@ def healthy(state: PlantState):
     """One scenario: True while every integrated quantity is finite and physical. The
     sums propagate any NaN/inf, so a few reductions cover every field."""
     total = sum(jnp.sum(getattr(state, f)) for _, fields in STAGES[:4] for f in fields)
-    return (jnp.isfinite(total) & jnp.isfinite(jnp.sum(state.sensed)) & jnp.all(state.mass > 0.0)
+    return (jnp.isfinite(total) & jnp.all(jnp.isfinite(state.sensed)) & jnp.all(state.mass > 0.0)
             & jnp.all(state.temp > 0.0) & (state.rail_p >= 0.0) & (state.pilot_p >= 0.0))
 
 

@@ -63,6 +63,30 @@ def test_feedback_rate_limit_and_file_defaults(params64, x62):
     assert y[10 + d - 1, ev] == 0.0 and y[10 + d, ev] > 0.0
 
 
+def test_feedback_read_is_the_same_sliced_for_a_sweep_and_gathered_per_scenario(params64, x62):
+    """Under a named batch axis, a batch whose scenarios read the same ring slots reads
+    each group as one slice (`feedback._delayed`); a batch with different step counters
+    or dead times gathers per scenario. Both must give what each scenario gives alone
+    (no axis: the gather), bit for bit, through the ring's wrap and the warm start."""
+    n_fb = channel_groups(x62.n_cyl).shape[0]
+    rng = np.random.default_rng(3)
+    ring = jnp.asarray(rng.normal(size=(3, params64.ring, n_fb)))
+    raw = jnp.asarray(rng.normal(size=(3, n_fb)))
+    out = jnp.asarray(rng.normal(size=(3, n_fb)))
+    base = plant.scenario_params(x62, params64)
+    other = plant.scenario_params(x62, params64, feedback={"scav": {"dead_time_ms": 3.0}})
+    fb = lambda a, b, c: plant.stack([dict(a=base, b=other)[k] for k in (a, b, c)])
+    one = jax.jit(jax.vmap(lambda sc, r, o, k, x: feedback_step(params64, sc, r, o, k, x)))
+    named = jax.jit(jax.vmap(lambda sc, r, o, k, x: feedback_step(params64, sc, r, o, k, x, batch_axis="b"),
+                             axis_name="b"))
+    for steps, scen in (([0, 0, 0], fb("a", "a", "a")), ([5, 5, 5], fb("a", "a", "a")),
+                        ([250, 250, 250], fb("a", "a", "a")), ([250, 251, 250], fb("a", "a", "a")),
+                        ([250, 250, 250], fb("a", "b", "a"))):
+        k = jnp.asarray(steps, jnp.int32)
+        for want, got in zip(one(scen, ring, out, k, raw), named(scen, ring, out, k, raw)):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
 # ---------------------------------------------------------------- one batched plant run
 
 S_RAIL = 4          # sensor index of rail_p_a in the x62df file

@@ -182,7 +182,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
                    p_exh / BAR, tc_rpm]),
         state.cycle.last_exh_t - 273.15])
-    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw)
+    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw, batch_axis)
 
     # 6. sensors read the signal bank (order: spec.SIGNALS_ENGINE, then SIGNALS_CYLINDER)
     f = {name: fb[sl] for name, sl in channel_slices(params.n_cyl).items()}

@@ -51,10 +51,13 @@ def fault_slots(faults=(), n_slots: int = 8, dtype=jnp.float32) -> FaultSlots:
 
 
 # what each kind targets: the size of its target space, from the params
-TARGET_SPACE = {CCM_DROPOUT: "n_ccm", SENSOR_LOSS: "n_sensors", SENSOR_STUCK: "n_sensors",
-                SENSOR_OFFSET: "n_sensors", SENSOR_DRIFT: "n_sensors", SENSOR_NOISE: "n_sensors",
-                ACT_STUCK: "n_act", ACT_OPEN_CIRCUIT: "n_act", ACT_SHORT_CIRCUIT: "n_act",
-                PUMP_FAILURE: "n_pumps", GAS_TRIP: 1, LOAD_SCALE: 1}
+# (in the order of the table's columns: the sensor kinds last, so that with the drift
+# columns after them they are one block, `sensor_columns`)
+TARGET_SPACE = {CCM_DROPOUT: "n_ccm", ACT_STUCK: "n_act", ACT_OPEN_CIRCUIT: "n_act", ACT_SHORT_CIRCUIT: "n_act",
+                PUMP_FAILURE: "n_pumps", GAS_TRIP: 1, LOAD_SCALE: 1,
+                SENSOR_LOSS: "n_sensors", SENSOR_STUCK: "n_sensors", SENSOR_OFFSET: "n_sensors",
+                SENSOR_DRIFT: "n_sensors", SENSOR_NOISE: "n_sensors"}
+SENSOR_KINDS = (SENSOR_LOSS, SENSOR_STUCK, SENSOR_OFFSET, SENSOR_DRIFT, SENSOR_NOISE)
 
 
 # the parts of each kind the step reads (m: the mask, v: the value): the table holds only
@@ -115,24 +118,33 @@ def _columns(layout, kind: int):
     raise KeyError(kind)
 
 
+def sensor_columns(layout) -> int:
+    """The first column of the sensor kinds' block, which runs to the row's end."""
+    return min(c for k, m, v, _ in layout[:-1] if k in SENSOR_KINDS for c in (m, v) if c is not None)
+
+
 @dataclasses.dataclass(frozen=True)
 class FaultRow:
-    """One segment's row of a FaultTable (M,), with its layout."""
+    """Columns base, base + 1, ... of one segment's row of a FaultTable (M,) (all of it
+    from base 0), with the table's layout."""
     row: jnp.ndarray
     layout: tuple
+    base: int = 0
 
     def active(self, kind: int):
         """(mask (n,), value (n,)): which targets have an active fault of this kind, and its
         value (0 where none; where windows overlap, the later slot's); None for a part the
         table does not hold (`PARTS`)."""
         m, v, n = _columns(self.layout, kind)
-        return (None if m is None else self.row[m:m + n] > 0.5), (None if v is None else self.row[v:v + n])
+        col = lambda c: None if c is None else self.row[c - self.base:c - self.base + n]
+        mask = col(m)
+        return (None if mask is None else mask > 0.5), col(v)
 
     def drift(self, t):
         """(n,) sum over active drift windows of value x (t - t_on) at time t (in the segment)."""
-        row = self.row
         _, s, r, q, n = self.layout[-1]
-        return row[s:s + n] * (t - row[r:r + n]) + row[q:q + n]
+        col = lambda c: self.row[c - self.base:c - self.base + n]
+        return col(s) * (t - col(r)) + col(q)
 
 
 def target_counts(params) -> dict:

@@ -54,8 +54,11 @@ def sense(params: PlantParams, scen: ScenarioParams, f: flt.FaultRow, t, z, bank
     stuck, _ = f.active(flt.SENSOR_STUCK)
     _, offset = f.active(flt.SENSOR_OFFSET)
     _, extra_noise = f.active(flt.SENSOR_NOISE)
-    drift = f.drift(t)
-    reading = value + offset + drift + z * (scen.sensor_noise + extra_noise)
+    # the fault terms only where they are not zero, so that a zero row gives the bits of
+    # no fault terms at all (-0.0 + 0.0 is +0.0): `step._sensor_faults` counts on that
+    shift = offset + f.drift(t)
+    sigma = jnp.where(extra_noise != 0.0, scen.sensor_noise + extra_noise, scen.sensor_noise)
+    reading = jnp.where(shift != 0.0, value + shift, value) + z * sigma
     reading = jnp.where(stuck, held, reading)
     # The 4-20 mA loop in engineering units (no round trip through mA, which would only add
     # rounding): the loop saturates at 0 and 24 mA, the ECS flags readings outside

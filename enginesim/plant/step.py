@@ -13,7 +13,7 @@ from . import fuel, gas
 from .actuation import actuate
 from .cylinders import Boundary, Reservoirs, advance, port_area, valve_area
 from .evaluation import update_cycle
-from .faults import FaultRow
+from .faults import FaultRow, sensor_columns
 from .fastmath import TWO_PI, take
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
@@ -55,21 +55,44 @@ def skip_axis(axis_name: str) -> str | None:
     return axis_name if jax.default_backend() == "cpu" else None
 
 
-def _faults(table, seg, batch_axis):
-    """The fault row of segment seg. Where every scenario of the batch is in the same
-    segment (a sweep's faults share their times), the batch reads it as one slice of the
-    tables, not a row lookup per scenario (a gather: 6 % of the step at batch 256); where
-    every one is in segment 0 (no fault has started yet), the row is zeros
-    (`faults.fault_table`) and nothing is read: on the batch held batch-last
-    (`lastwise`) the lookup and its transpose were a tenth of the step. The same row
-    whichever way it is found."""
-    if batch_axis is None:
-        return table.at(seg)
+def _segments(seg, batch_axis):
+    """(which, first) over the batch: which 0 where every scenario is in segment 0 (no
+    fault has started yet), 1 where all are in one segment, `first`, else 2."""
     first, last = lax.pmin(seg, batch_axis), lax.pmax(seg, batch_axis)
-    which = jnp.where(last == 0, 0, jnp.where(first == last, 1, 2))
-    row = lax.switch(which, [lambda: jnp.zeros(table.rows.shape[-1:], table.rows.dtype),
-                             lambda: table.at(first).row, lambda: table.at(seg).row])
-    return FaultRow(row, table.layout)
+    return jnp.where(last == 0, 0, jnp.where(first == last, 1, 2)), first
+
+
+def _faults(table, seg, batch_axis, lo=0, hi=None):
+    """Columns lo:hi of the fault row of segment seg. Where every scenario of the batch is
+    in the same segment (a sweep's faults share their times), the batch reads it as one
+    slice of the tables, not a row lookup per scenario (a gather: 6 % of the step at batch
+    256); where every one is in segment 0 (no fault has started yet), the row is zeros
+    (`faults.fault_table`) and nothing is read: on the batch held batch-last (`lastwise`)
+    the lookup and its transpose were a tenth of the step. The same row whichever way it
+    is found."""
+    # (the columns sliced from the row, in the branch: sliced from the table first, the
+    # branches' common operand, the slice was a copy of the table every step)
+    pick = lambda s: lax.dynamic_index_in_dim(table.rows, s, 0, keepdims=False)[lo:hi]
+    if batch_axis is None:
+        return FaultRow(pick(seg), table.layout, lo)
+    which, first = _segments(seg, batch_axis)
+    zeros = lambda: jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:hi]
+    row = lax.switch(which, [zeros, lambda: pick(first), lambda: pick(seg)])
+    return FaultRow(row, table.layout, lo)
+
+
+def _sensor_faults(table, seg, batch_axis, stage):
+    """stage(row) for the sensors' columns of the fault row (`faults.sensor_columns`).
+    Where no scenario of the batch has a fault yet (most steps of most runs), stage sees
+    a constant zero row, whose terms XLA folds away: the zero row held batch-last (43
+    sensors x 7 columns) and the fault terms on it were 5 % of the step (x62df batch
+    256). `sensors.sense` gives the same bits from a zero row either way."""
+    lo = sensor_columns(table.layout)
+    looked_up = lambda: stage(_faults(table, seg, batch_axis, lo))
+    if batch_axis is None:
+        return looked_up()
+    zero = FaultRow(jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:], table.layout, lo)
+    return lax.cond(_segments(seg, batch_axis)[0] == 0, lambda: stage(zero), looked_up)
 
 
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
@@ -79,7 +102,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     them (`_anywhere`); the results are the same bits either way."""
     dt = params.dt_s
     t = _time(params, state)
-    faults = _faults(scen.table, state.fault_seg, batch_axis)
+    faults = _faults(scen.table, state.fault_seg, batch_axis, 0, sensor_columns(scen.table.layout))
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
@@ -191,7 +214,8 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
                    gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
         p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    sensed, valid, held = sense(params, scen, faults, t, state.noise, bank, state.held)
+    sensed, valid, held = _sensor_faults(scen.table, state.fault_seg, batch_axis,
+                                         lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
 
     # 7. evaluation, from the sensed cylinder pressure
     p_meas = take(sensed, params.p_cyl_sensor) * BAR

@@ -259,8 +259,11 @@ def _host_period(params, scen, table, template, load_scale, win_start, plant_car
     """Host mode: one dispatch per ECS period, one array in (the packed commands) and one
     out (the packed controller inputs, plant record, relief and failure flags); on several
     devices each runs its own rows, `tile` at a time (as `_fused_chunk`)."""
-    run = _by_tiles(partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers), tile, out_axes=(0, 0),
-                    carried=(0, 5))
+    tiles = _by_tiles(partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers), tile, out_axes=(0, 0),
+                      carried=(0, 5))
+    # the ring's slots the period writes, read before the tiles' loop (read in it, XLA
+    # copied the whole ring twice, as in a fused chunk's loop over periods: `_period`)
+    run = lambda params, *rows: tiles(params, *rows, _ring_saved(rows[5][0], n_ecs))
     if mesh is None:
         return run(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in)
     rows = PartitionSpec("batch")
@@ -268,11 +271,12 @@ def _host_period(params, scen, table, template, load_scale, win_start, plant_car
                          check_vma=False)(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in)
 
 
-def _host_rows(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, n_ecs, layout, packers):
+def _host_rows(params, scen, table, template, load_scale, win_start, plant_carry, cmd_in, saved, n_ecs, layout,
+               packers):
     cmd_packer, out_packer = packers
     cmd = _merge(template, cmd_packer.unpack(cmd_in, jnp), load_scale)
     plant_carry = _primed(params, scen, plant_carry)
-    plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
+    plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, saved)
     state, hl, _, _ = plant_carry
     out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,
            "failed": hl.failed}

@@ -63,7 +63,9 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     if not path:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # every program, the small eager ones too: 69 of them took 1.3 s to compile in each
+    # process (x62df batch 256), more than their loads from the cache
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
 

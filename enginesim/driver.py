@@ -208,14 +208,18 @@ def _by_tiles(fn, tile, out_axes, carried):
         if tile is None:
             return fn(params, *rows)
         out_i, arg_i = carried
-        shapes = jax.eval_shape(lambda r: fn(params, *r), jax.tree.map(lambda x: x[:tile], rows))
+        # jitted, so that the shapes' trace is the loop body's too (jit caches it): traced
+        # twice, the chunk took 2 s more to trace, most of a second process's start with
+        # the compilation cache
+        f = jax.jit(fn)
+        shapes = jax.eval_shape(f, params, *jax.tree.map(lambda x: x[:tile], rows))
         full = tuple(rows[arg_i] if i == out_i else
                      jax.tree.map(lambda x, ax=ax: jnp.zeros(x.shape[:ax] + (n,) + x.shape[ax + 1:], x.dtype), sh)
                      for i, (ax, sh) in enumerate(zip(out_axes, shapes)))
 
         def body(i, outs):
             args = rows[:arg_i] + (outs[out_i],) + rows[arg_i + 1:]
-            o = fn(params, *jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, i * tile, tile, 0), args))
+            o = f(params, *jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, i * tile, tile, 0), args))
             return tuple(jax.tree.map(lambda a, b: lax.dynamic_update_slice_in_dim(a, b, i * tile, ax), fa, fo)
                          for ax, fa, fo in zip(out_axes, outs, o))
         # a trip count XLA cannot see: one loop body, the same for one tile or many, so a

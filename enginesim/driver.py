@@ -71,11 +71,16 @@ def _where_b(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(jnp.reshape(mask, (-1,) + (1,) * (x.ndim - 1)), x, y), a, b)
 
 
+def _ring_slots(state, n_ecs):
+    """(B, n_ecs) the feedback ring's slots that the next n_ecs steps write."""
+    return lax.rem(state.step[:, None] + jnp.arange(n_ecs, dtype=state.step.dtype)[None, :],
+                   jnp.asarray(state.fb_ring.shape[1], state.step.dtype))        # steps count from 0
+
+
 def _ring_saved(state, n_ecs):
     """What the feedback ring holds (B, n_ecs, N) in the slots the next n_ecs steps write."""
-    slots = lax.rem(state.step[:, None] + jnp.arange(n_ecs, dtype=state.step.dtype)[None, :],
-                    jnp.asarray(state.fb_ring.shape[1], state.step.dtype))        # steps count from 0
-    return jnp.take_along_axis(state.fb_ring, slots[:, :, None], axis=1, mode="promise_in_bounds")
+    return jnp.take_along_axis(state.fb_ring, _ring_slots(state, n_ecs)[:, :, None], axis=1,
+                               mode="promise_in_bounds")
 
 
 def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, saved=None):
@@ -111,7 +116,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, sav
     # ring is updated in place, not copied and selected whole every period (reading the
     # slots in the loop, before each step writes them, made XLA copy the ring every step)
     d = state0.fb_ring.shape[1]
-    slots = jnp.mod(state0.step[:, None] + jnp.arange(n_ecs)[None, :], d)             # (B, n_ecs)
+    slots = _ring_slots(state0, n_ecs)
     saved = _ring_saved(state0, n_ecs) if saved is None else saved
     state, (ys, relief) = lax.scan(one, held.held(state0), None, length=n_ecs)
     state = held.tree(state)

@@ -136,15 +136,16 @@ class FaultRow:
         value (0 where none; where windows overlap, the later slot's); None for a part the
         table does not hold (`PARTS`)."""
         m, v, n = _columns(self.layout, kind)
-        col = lambda c: None if c is None else self.row[c - self.base:c - self.base + n]
-        mask = col(m)
-        return (None if mask is None else mask > 0.5), col(v)
+        return (None if m is None else self._cols(m, n) > 0.5), (None if v is None else self._cols(v, n))
 
     def drift(self, t):
         """(n,) sum over active drift windows of value x (t - t_on) at time t (in the segment)."""
         _, s, r, q, n = self.layout[-1]
-        col = lambda c: self.row[c - self.base:c - self.base + n]
-        return col(s) * (t - col(r)) + col(q)
+        return self._cols(s, n) * (t - self._cols(r, n)) + self._cols(q, n)
+
+    def _cols(self, c, n):
+        """Table columns c .. c + n - 1."""
+        return self.row[c - self.base:c - self.base + n]
 
 
 def target_counts(params) -> dict:

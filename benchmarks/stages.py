@@ -1,7 +1,8 @@
-"""Where the time of a fused `es.simulate` run goes, per source module (the pipeline
-stages of the plant, the reference ECS, the driver), from the JAX profiler.
+"""Where the time of an `es.simulate` run goes, per source module (the pipeline stages of
+the plant, the reference ECS, the driver), from the JAX profiler.
 
-    python benchmarks/stages.py [--engine x62df] [--batch 256] [--seconds 1] [--top 15] [--ops]
+    python benchmarks/stages.py [--engine x62df] [--batch 256] [--seconds 1] [--mode fused|host]
+                                [--devices 1] [--top 15] [--ops]
 
 The run is traced with `jax.profiler` (one event per XLA CPU thunk, with its module and
 op) and the optimised HLO of every program is dumped; each thunk's self time (its own
@@ -26,7 +27,7 @@ import tempfile
 
 DUMP = tempfile.mkdtemp(prefix="enginesim-stages-")
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                           f" --xla_dump_to={DUMP} --xla_dump_hlo_as_text --xla_dump_hlo_module_re=fused_chunk").strip()
+                           f" --xla_dump_to={DUMP} --xla_dump_hlo_as_text --xla_dump_hlo_module_re=fused_chunk|host_period|batched_step").strip()
 
 import jax  # noqa: E402  (after XLA_FLAGS)
 
@@ -111,12 +112,14 @@ def main():
     ap.add_argument("--engine", default="x62df")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--seconds", type=float, default=1.0)
+    ap.add_argument("--mode", choices=("fused", "host"), default="fused")
+    ap.add_argument("--devices", type=int, default=1)
     ap.add_argument("--top", type=int, default=15)
     ap.add_argument("--ops", action="store_true", help="also the top HLO ops with their source lines")
     a = ap.parse_args()
     spec = es.load_engine(a.engine)
     scen = scenarios(spec, a.batch, a.seconds)
-    kw = dict(devices=1, record_hz=10.0, chunk_s=a.seconds)
+    kw = dict(devices=a.devices, mode=a.mode, record_hz=10.0, chunk_s=a.seconds)
     es.simulate(spec, scen, **kw)                      # compile and warm up
     trace_dir = tempfile.mkdtemp(prefix="enginesim-trace-")
     opts = jax.profiler.ProfileOptions()
@@ -160,7 +163,7 @@ def main():
             per_line[src] += us / len(srcs)
     total = sum(per_op.values())
     steps = round(a.seconds / 1e-3) * a.batch
-    print(json.dumps(dict(engine=spec.name, batch=a.batch, seconds=a.seconds, devices=1,
+    print(json.dumps(dict(engine=spec.name, batch=a.batch, seconds=a.seconds, mode=a.mode, devices=a.devices,
                           thunk_us_per_scenario_step=round(total / steps, 3),
                           share={k: round(v / total, 3) for k, v in per_file.most_common()})))
     for (path, line), us in per_line.most_common(a.top):

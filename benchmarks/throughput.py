@@ -15,6 +15,8 @@ step, peak RSS, XLA's flop count per scenario-step (compiled cost analysis of th
 plant step plus the controller's share per step) and the achieved GFLOP/s beside a
 roofline probe (a large fused elementwise kernel on the same devices) measured in the
 same run. Warm engines under governor control on the propeller curve, one seed each.
+Then, per engine, batch and dtype measured both ways, one summary line: host mode's share
+of fused mode's scenario-steps/s and all devices' speedup over one (fused), from this run.
 """
 from __future__ import annotations
 
@@ -120,6 +122,25 @@ def measure(engine, batch, mode, devices, dtype, seconds, dt_s, ecs_period_s, ro
                 roofline_gflops=round(roof, 1), failed=failed, machine=platform.machine(), jax=jax.__version__)
 
 
+def summaries(rows):
+    """Per (engine, batch, dtype): host mode's share of fused mode on the most devices
+    measured, and fused mode's speedup from one device to that many."""
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["engine"], r["batch"], r["dtype"]), {})[r["mode"], r["devices"]] = r["scenario_steps_per_s"]
+    out = []
+    for (engine, batch, dtype), g in groups.items():
+        many = max(n for _, n in g)
+        line = {}
+        if ("fused", many) in g and ("host", many) in g:
+            line["host_share_of_fused"] = round(g["host", many] / g["fused", many], 3)
+        if many > 1 and ("fused", many) in g and ("fused", 1) in g:
+            line["fused_speedup_all_over_one_device"] = round(g["fused", many] / g["fused", 1], 2)
+        if line:
+            out.append(dict(summary=True, engine=engine, batch=batch, dtype=dtype, devices=many, **line))
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="x62df, batch 256, float32 only")
@@ -140,6 +161,8 @@ def main():
         row = measure(engine, batch, mode, devices, dtype, seconds, 1e-3, 0.01, roofs[key])
         print(json.dumps(row), flush=True)
         lines.append(row)
+    for line in summaries(lines):
+        print(json.dumps(line), flush=True)
     if a.out:
         with open(a.out, "w") as f:
             json.dump(lines, f, indent=1)

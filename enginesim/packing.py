@@ -40,10 +40,12 @@ class Packer:
         return xp.concatenate([xp.reshape(xp.asarray(x), (b, -1)).astype(dtype) for x in leaves], axis=1)
 
     def unpack(self, arr, xp=np):
-        """The pytree back from (B, N), each leaf in its own dtype."""
+        """The pytree back from (B, N), each leaf in its own dtype. With NumPy the leaves
+        in the array's own dtype are views of it (no copy: host mode unpacks every period)."""
         b, out, i = arr.shape[0], [], 0
         for shape, size, dt in zip(self.shapes, self.sizes, self.dtypes):
-            out.append(xp.reshape(arr[:, i:i + size], (b, *shape)).astype(dt))
+            x = xp.reshape(arr[:, i:i + size], (b, *shape))
+            out.append(x if x.dtype == dt else x.astype(dt))
             i += size
         return jax.tree.unflatten(self.treedef, out)
 

@@ -1,5 +1,6 @@
 """The reference ECS's alarms, slowdown, start retry, timing maps and diesel/gas transfer:
 the small pieces against hand-computed values, then closed loop on the x62df."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -160,6 +161,44 @@ def test_alarm_and_mode_names_and_status_shapes(x62, x92):
     assert st["alarms"].shape == (3, len(names)) and st["alarms"].dtype == jnp.bool_
     assert st["fuel_mode"].shape == (3,) and st["gas_share"].shape == (3,)
     assert ReferenceECS(x62, plant.make_params(x62), transfer_s=10.0) != ecs     # settings are in the key
+
+
+class Tap:
+    """A controller that keeps what host mode hands the reference ECS each period."""
+    def __init__(self, inner):
+        self.inner, self.calls = inner, []
+
+    def init(self, engine, b):
+        return self.inner.init(engine, b)
+
+    def step(self, state, sensors, t_s):
+        self.calls.append((state, sensors, t_s))
+        return self.inner.step(state, sensors, t_s)
+
+
+def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62):
+    """Host mode calls `step` on NumPy sensors: the packed host path (`_host_step`) must give
+    the same state and commands, bit for bit, as the call on JAX arrays, as NumPy arrays."""
+    params = plant.make_params(x62)
+    ecs = ReferenceECS(x62, params)
+    tap = Tap(ecs)
+    scs = [es.Scenario(name="start", duration_s=0.5, initial=es.Initial(crank_deg=212.0),
+                       commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0)]),
+           es.Scenario(name="warm", duration_s=0.5, initial=es.Initial(speed_rpm=80.0),
+                       commands=[es.Command(t_s=0.0, speed_setpoint_rpm=85.0)])]
+    es.simulate(x62, scs, controller=tap, mode="host", devices=1)
+    assert len(tap.calls) == 50
+    fired = False
+    for state, sensors, t_s in tap.calls[::7]:
+        assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(sensors))
+        c, cmd_np = ecs.step(state, sensors, t_s)
+        a, cmd_jax = ecs.step(state, jax.tree.map(jnp.asarray, sensors), t_s)
+        assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(cmd_np))
+        assert not any(isinstance(v, np.ndarray) for v in jax.tree.leaves(cmd_jax))
+        for u, v in zip(jax.tree.leaves((a, cmd_jax)), jax.tree.leaves((c, cmd_np)), strict=True):
+            assert np.asarray(u).dtype == v.dtype and np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True)
+        fired |= bool(np.max(cmd_np.inj_dur[1]) > 0.0)
+    assert fired          # the warm engine injects: the comparison covers the injection
 
 
 # ------------------------------------------------------------------ closed loop, x62df

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
+from ..packing import Bundle, Packer
 from ..plant.inputs import PlantInputs, nominal_inputs
 from ..plant.openloop import _duration
 from ..plant.params import BAR, DEG, PlantParams
@@ -182,6 +183,7 @@ class ReferenceECS:
                  settings: ECSSettings | None = None, **overrides):
         self.spec, self.plant_params, self.period_s = spec, params, period_s
         st = self.settings = dataclasses.replace(settings or ECSSettings(), **overrides)
+        self._host = None           # host mode's packed parameters and layouts, made at its first call
         self.alarm_names = alarm_names(spec)
         dt = params.dt_s.dtype
         f = lambda v: jnp.asarray(v, dt)
@@ -235,7 +237,18 @@ class ReferenceECS:
                         speed_rpm=z, rail_set_bar=z + 600.0)
 
     def step(self, state: ECSState, sensors: dict, t_s):
-        return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
+        """Traced (fused mode) or on JAX arrays: JAX commands. On NumPy sensors (host mode)
+        the commands come back as NumPy arrays, from one transfer (`_host_step`)."""
+        if not all(isinstance(x, np.ndarray) for x in jax.tree.leaves(sensors)):
+            return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
+        if self._host is None:
+            bundle = Bundle.of((self.plant_params, self.params), batched=False)
+            like = _batched_step.eval_shape(self.plant_params, self.params, self.period_s, state, sensors)[1]
+            self._host = (bundle, jax.device_put(bundle.pack(jax.tree.map(np.asarray, (self.plant_params, self.params)))),
+                          Packer.of(like))
+        bundle, arrays, commands = self._host
+        state, packed = _host_step(arrays, state, sensors, bundle=bundle, commands=commands, period=self.period_s)
+        return state, commands.unpack(np.asarray(packed), np)
 
     def status(self, state: ECSState) -> dict:
         """Batched: mode (B,) int32 (`mode_names`), alarms (B, A) bool (`alarm_names`),
@@ -247,8 +260,19 @@ class ReferenceECS:
 
 @partial(jax.jit, static_argnames=("period",))
 def _batched_step(pp, ep, period, state, sensors):
-    """Jitted, so that host mode's call on NumPy arrays is one dispatch (inlined when fused)."""
+    """Jitted, so that a call on arrays is one dispatch (inlined when fused)."""
     return jax.vmap(lambda s, x: _step(pp, ep, period, s, x))(state, sensors)
+
+
+@partial(jax.jit, static_argnames=("bundle", "commands", "period"))
+def _host_step(arrays, state, sensors, bundle, commands, period):
+    """`_batched_step` as host mode calls it every period: the parameters (the plant's and
+    the ECS's, 155 arrays) packed into two, the commands (22) into one (B, N) array. On CPU
+    each array a dispatch takes or returns costs microseconds: 0.56 -> 0.39 ms a call with
+    its transfer (x62df, batch 256, interleaved calls), the same bits."""
+    pp, ep = bundle.unpack(arrays, jnp)
+    state, cmd = _batched_step(pp, ep, period, state, sensors)
+    return state, commands.pack(cmd, jnp)
 
 
 def _latest(new, old):

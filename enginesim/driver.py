@@ -29,7 +29,7 @@ from . import plant
 from .catalog import load_engine
 from .devices import batch_sharding, pick_devices, replicated, return_free_memory, shard
 from .ecs import ReferenceECS
-from .packing import Bundle, Packer
+from .packing import Bundle, PackedIO, Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
 from .plant.params import BAR
@@ -560,8 +560,9 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
 
 def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
                per_record, n_ecs, layout, bar, n_chunk, cycles, take, tile, devs):
-    """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python.
-    The arrays come in and the plant carry goes out on the host (NumPy)."""
+    """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python
+    (or its `step_packed`, on the dispatch's packed result). The arrays come in and the
+    plant carry goes out on the host (NumPy)."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
     cmd = _merge(template_np, template_np, load_np)
@@ -582,20 +583,32 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
                             sharding)
     fdt = np.dtype(params.dt_s.dtype)
     dt = float(params.dt_s)
+    # a controller with `step_packed` reads the sensors' columns of the dispatch's result and
+    # returns the packed frame, whose load columns are the scenarios' (as `_merge` sets them)
+    packed = getattr(controller, "step_packed", None)
+    io = PackedIO(Packer.of(shape_x), cmd_packer)
+    x_cols, load_col, hold_col = out_packer.columns("x"), cmd_packer.column("load_scale"), cmd_packer.column("hold_speed")
     samples, relief_acc, done = [], np.zeros((b, 2), bool), 0
+    cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
     for k in range(n_total * per_record):
-        cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
         carry_p, out = _host_period(params_p, rows_p, carry_p, cmd_in, n_ecs=n_ecs, layout=layout, packers=packers,
                                     tile=tile, mesh=mesh)
-        out = out_packer.unpack(np.asarray(out), np)
+        out_np = np.asarray(out)
+        out = out_packer.unpack(out_np, np)
         t = (k + 1) * n_ecs * dt
-        ctrl, new = controller.step(ctrl, out["x"], t)
-        cmd = _merge(template_np, jax.tree.map(np.asarray, new) if not isinstance(new, dict)
-                     else {f: np.asarray(v) for f, v in new.items()}, load_np)
+        if packed is not None:
+            ctrl, new = packed(ctrl, out_np[:, x_cols], t, io)
+            cmd_in = np.array(new, dtype=fdt)
+            cmd_in[:, load_col], cmd_in[:, hold_col] = load_np, 0.0
+        else:
+            ctrl, new = controller.step(ctrl, out["x"], t)
+            cmd = _merge(template_np, jax.tree.map(np.asarray, new) if not isinstance(new, dict)
+                         else {f: np.asarray(v) for f, v in new.items()}, load_np)
+            cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
         relief_acc |= out["relief_open"]
         if (k + 1) % per_record == 0:
             status = jax.tree.map(np.asarray, _status(controller, ctrl))
-            samples.append(_sample(out["frame"], cmd, status, relief_acc, out["failed"]))
+            samples.append(_sample(out["frame"], cmd_packer.unpack(cmd_in, np), status, relief_acc, out["failed"]))
             relief_acc = np.zeros((b, 2), bool)
             bar(done + len(samples))
             if len(samples) == n_chunk or done + len(samples) == n_total:

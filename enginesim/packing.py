@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -30,6 +31,23 @@ class Packer:
     @property
     def width(self) -> int:
         return sum(self.sizes)
+
+    def _paths(self) -> list:
+        """Each leaf's key path, in packing order."""
+        return [p for p, _ in jax.tree_util.tree_flatten_with_path(
+            jax.tree.unflatten(self.treedef, list(range(len(self.shapes)))))[0]]
+
+    def columns(self, key) -> slice:
+        """The columns of a top-level dict entry (its leaves are packed side by side)."""
+        mine = [i for i, p in enumerate(self._paths()) if p[0].key == key]
+        start = sum(self.sizes[:mine[0]])
+        return slice(start, start + sum(self.sizes[i] for i in mine))
+
+    def column(self, field: str) -> int:
+        """The column of a one-value leaf of a dataclass tree (a PlantInputs field)."""
+        i = next(i for i, p in enumerate(self._paths()) if p[0].name == field)
+        assert self.sizes[i] == 1, (field, self.shapes[i])
+        return sum(self.sizes[:i])
 
     def pack(self, tree, xp=np, dtype=None):
         """(B, N) in `dtype` (default: the widest float of the leaves). xp: numpy or jax.numpy."""
@@ -99,3 +117,11 @@ class Bundle:
         if not self.batched:
             leaves = [x[0] for x in leaves]
         return jax.tree.unflatten(self.treedef, leaves)
+
+
+class PackedIO(NamedTuple):
+    """Host mode's packed controller interface (static): `sensors` lays out the (B, N)
+    array a controller's `step_packed` reads, `commands` the (B, M) array it returns (a
+    full `PlantInputs` frame)."""
+    sensors: Packer
+    commands: Packer

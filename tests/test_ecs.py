@@ -3,6 +3,7 @@ the small pieces against hand-computed values, then closed loop on the x62df."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 import enginesim as es
@@ -164,12 +165,17 @@ def test_alarm_and_mode_names_and_status_shapes(x62, x92):
 
 
 class Tap:
-    """A controller that keeps what host mode hands the reference ECS each period."""
+    """A controller that keeps what host mode hands the reference ECS each period, with its
+    names and status but no `step_packed` (so host mode calls `step` on NumPy dicts)."""
     def __init__(self, inner):
         self.inner, self.calls = inner, []
+        self.alarm_names, self.mode_names = inner.alarm_names, inner.mode_names
 
     def init(self, engine, b):
         return self.inner.init(engine, b)
+
+    def status(self, state):
+        return self.inner.status(state)
 
     def step(self, state, sensors, t_s):
         self.calls.append((state, sensors, t_s))
@@ -177,17 +183,22 @@ class Tap:
 
 
 def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62):
-    """Host mode calls `step` on NumPy sensors: the packed host path (`_host_step`) must give
-    the same state and commands, bit for bit, as the call on JAX arrays, as NumPy arrays."""
+    """Host mode calls `step_packed` on the dispatch's packed result, or `step` on NumPy
+    sensors where a controller has no `step_packed`: both must give the same run bit for
+    bit, and `step` on NumPy the same state and commands as on JAX arrays, as NumPy arrays."""
     params = plant.make_params(x62)
     ecs = ReferenceECS(x62, params)
     tap = Tap(ecs)
     scs = [es.Scenario(name="start", duration_s=0.5, initial=es.Initial(crank_deg=212.0),
                        commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0)]),
            es.Scenario(name="warm", duration_s=0.5, initial=es.Initial(speed_rpm=80.0),
-                       commands=[es.Command(t_s=0.0, speed_setpoint_rpm=85.0)])]
-    es.simulate(x62, scs, controller=tap, mode="host", devices=1)
+                       commands=[es.Command(t_s=0.0, speed_setpoint_rpm=85.0)], load=es.Load(scale=0.6))]
+    by_dicts = es.simulate(x62, scs, controller=tap, mode="host", devices=1)
     assert len(tap.calls) == 50
+    packed = es.simulate(x62, scs, controller=ecs, mode="host", devices=1)
+    pd.testing.assert_frame_equal(packed.timeseries(), by_dicts.timeseries(), check_exact=True)
+    pd.testing.assert_frame_equal(packed.events(), by_dicts.events(), check_exact=True)
+    assert packed.events().source.eq("ecs").any()
     fired = False
     for state, sensors, t_s in tap.calls[::7]:
         assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(sensors))

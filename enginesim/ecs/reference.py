@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from ..packing import Bundle, Packer
+from ..packing import Bundle, PackedIO, Packer
 from ..plant.inputs import PlantInputs, nominal_inputs
 from ..plant.openloop import _duration
 from ..plant.params import BAR, DEG, PlantParams
@@ -183,7 +183,7 @@ class ReferenceECS:
                  settings: ECSSettings | None = None, **overrides):
         self.spec, self.plant_params, self.period_s = spec, params, period_s
         st = self.settings = dataclasses.replace(settings or ECSSettings(), **overrides)
-        self._host = None           # host mode's packed parameters and layouts, made at its first call
+        self._params = self._commands = None        # host mode's packed parameters and commands' layout
         self.alarm_names = alarm_names(spec)
         dt = params.dt_s.dtype
         f = lambda v: jnp.asarray(v, dt)
@@ -237,19 +237,26 @@ class ReferenceECS:
                         speed_rpm=z, rail_set_bar=z + 600.0)
 
     def step(self, state: ECSState, sensors: dict, t_s):
-        """Traced (fused mode) or on JAX arrays: JAX commands. On NumPy sensors (host mode)
-        the commands come back as NumPy arrays, from one transfer (`_host_step`)."""
+        """Traced (fused mode) or on JAX arrays: JAX commands. On NumPy sensors the commands
+        come back as NumPy arrays, from one transfer (`_host_step`)."""
         if not all(isinstance(x, np.ndarray) for x in jax.tree.leaves(sensors)):
             return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
-        if self._host is None:
-            bundle = Bundle.of((self.plant_params, self.params), batched=False)
-            like = _batched_step.eval_shape(self.plant_params, self.params, self.period_s, state, sensors)[1]
-            self._host = (bundle, jax.device_put(bundle.pack(jax.tree.map(np.asarray, (self.plant_params, self.params)))),
-                          Packer.of(like))
-        bundle, arrays, commands = self._host
-        state, packed = _host_step(arrays, state, sensors, bundle=bundle, commands=commands, period=self.period_s)
-        return state, commands.unpack(np.asarray(packed), np)
+        if self._commands is None:
+            self._commands = Packer.of(_batched_step.eval_shape(self.plant_params, self.params, self.period_s,
+                                                                state, sensors)[1])
+        state, packed = self.step_packed(state, sensors, t_s, PackedIO(None, self._commands))
+        return state, self._commands.unpack(packed, np)
 
+    def step_packed(self, state: ECSState, sensors, t_s, io: PackedIO):
+        """Host mode's packed call: sensors a (B, N) NumPy array laid out by `io.sensors`
+        (or a dict of arrays where that is None), the commands back as one (B, M) NumPy
+        array laid out by `io.commands`."""
+        if self._params is None:
+            bundle = Bundle.of((self.plant_params, self.params), batched=False)
+            self._params = bundle, jax.device_put(bundle.pack(jax.tree.map(np.asarray, (self.plant_params, self.params))))
+        bundle, arrays = self._params
+        state, packed = _host_step(arrays, state, sensors, bundle=bundle, io=io, period=self.period_s)
+        return state, np.asarray(packed)
     def status(self, state: ECSState) -> dict:
         """Batched: mode (B,) int32 (`mode_names`), alarms (B, A) bool (`alarm_names`),
         fuel_mode (B,) int32 (`fuel_mode_names`), gas_share (B,) fraction of the commanded
@@ -264,15 +271,16 @@ def _batched_step(pp, ep, period, state, sensors):
     return jax.vmap(lambda s, x: _step(pp, ep, period, s, x))(state, sensors)
 
 
-@partial(jax.jit, static_argnames=("bundle", "commands", "period"))
-def _host_step(arrays, state, sensors, bundle, commands, period):
+@partial(jax.jit, static_argnames=("bundle", "io", "period"))
+def _host_step(arrays, state, sensors, bundle, io, period):
     """`_batched_step` as host mode calls it every period: the parameters (the plant's and
-    the ECS's, 155 arrays) packed into two, the commands (22) into one (B, N) array. On CPU
-    each array a dispatch takes or returns costs microseconds: 0.56 -> 0.39 ms a call with
-    its transfer (x62df, batch 256, interleaved calls), the same bits."""
+    the ECS's, 155 arrays) packed into two, the sensors (15) one array in where the caller
+    packed them, the commands (22) one array out. On CPU each array a dispatch takes or
+    returns costs microseconds (a NumPy one about 6 us more, for its transfer)."""
     pp, ep = bundle.unpack(arrays, jnp)
-    state, cmd = _batched_step(pp, ep, period, state, sensors)
-    return state, commands.pack(cmd, jnp)
+    x = sensors if io.sensors is None else io.sensors.unpack(sensors, jnp)
+    state, cmd = _batched_step(pp, ep, period, state, x)
+    return state, io.commands.pack(cmd, jnp)
 
 
 def _latest(new, old):

@@ -31,7 +31,8 @@ def remote_commands(table: dict, t):
     i = jnp.max(jnp.where(m, jnp.arange(soi.shape[0]), -1))
     out["rcs_soi_offsets_deg"] = jnp.where(i >= 0, soi[jnp.clip(i, 0)], jnp.nan)
     w = table["bus_loss"]
-    out["bus_ok"] = jnp.where(jnp.any((t >= w[:, 0]) & (t < w[:, 1])), 0.0, 1.0)
+    # in the table's dtype (Python floats would make it float64 under x64, in float32 runs)
+    out["bus_ok"] = jnp.where(jnp.any((t >= w[:, 0]) & (t < w[:, 1])), 0.0, 1.0).astype(w.dtype)
     return out
 
 

@@ -202,6 +202,8 @@ def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62):
     fired = False
     for state, sensors, t_s in tap.calls[::7]:
         assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(sensors))
+        # a float32 run hands the controller float32 sensors (bus_ok was float64 under x64)
+        assert {v.dtype for v in jax.tree.leaves(sensors) if v.dtype.kind == "f"} == {np.dtype(params.dt_s.dtype)}
         c, cmd_np = ecs.step(state, sensors, t_s)
         a, cmd_jax = ecs.step(state, jax.tree.map(jnp.asarray, sensors), t_s)
         assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(cmd_np))

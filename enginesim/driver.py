@@ -587,26 +587,28 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
     # returns the packed frame, whose load columns are the scenarios' (as `_merge` sets them)
     packed = getattr(controller, "step_packed", None)
     io = PackedIO(Packer.of(shape_x), cmd_packer)
-    x_cols, load_col, hold_col = out_packer.columns("x"), cmd_packer.column("load_scale"), cmd_packer.column("hold_speed")
+    x_cols, relief_cols = out_packer.columns("x"), out_packer.columns("relief_open")
+    load_col, hold_col = cmd_packer.column("load_scale"), cmd_packer.column("hold_speed")
     samples, relief_acc, done = [], np.zeros((b, 2), bool), 0
     cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
     for k in range(n_total * per_record):
         carry_p, out = _host_period(params_p, rows_p, carry_p, cmd_in, n_ecs=n_ecs, layout=layout, packers=packers,
                                     tile=tile, mesh=mesh)
         out_np = np.asarray(out)
-        out = out_packer.unpack(out_np, np)
         t = (k + 1) * n_ecs * dt
         if packed is not None:
             ctrl, new = packed(ctrl, out_np[:, x_cols], t, io)
             cmd_in = np.array(new, dtype=fdt)
             cmd_in[:, load_col], cmd_in[:, hold_col] = load_np, 0.0
         else:
-            ctrl, new = controller.step(ctrl, out["x"], t)
+            ctrl, new = controller.step(ctrl, out_packer.unpack(out_np, np)["x"], t)
             cmd = _merge(template_np, jax.tree.map(np.asarray, new) if not isinstance(new, dict)
                          else {f: np.asarray(v) for f, v in new.items()}, load_np)
             cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
-        relief_acc |= out["relief_open"]
+        # the rest of the result only on record periods (unpacking its 26 leaves: 0.1 ms)
+        relief_acc |= out_np[:, relief_cols] != 0.0
         if (k + 1) % per_record == 0:
+            out = out_packer.unpack(out_np, np)
             status = jax.tree.map(np.asarray, _status(controller, ctrl))
             samples.append(_sample(out["frame"], cmd_packer.unpack(cmd_in, np), status, relief_acc, out["failed"]))
             relief_acc = np.zeros((b, 2), bool)

@@ -191,30 +191,36 @@ class RecordSink:
         self._edges(t_s, records, keep, offset)
 
     def _edges(self, t_s, records, keep, offset):
-        add = lambda b, t, source, code, state="", detail="": self.event_rows.append(
-            {"scenario": self.names[b], "t_s": float(t), "source": source, "code": code, "state": state,
-             "detail": detail})
-        for i in range(keep.shape[0]):
-            b = i + offset
-            idx = np.flatnonzero(keep[i])
-            if not idx.size:
-                continue
-            t = t_s[idx]
-            if "ecs_mode" in records:
-                mode = np.asarray(records["ecs_mode"][i, idx], np.int64)
-                prev = np.r_[self.last_mode[b], mode[:-1]]
-                for r in np.flatnonzero(mode != prev):
-                    add(b, t[r], "ecs", "mode", "", self.mode_names.get(int(mode[r]), str(int(mode[r]))))
-                self.last_mode[b] = mode[-1]
-            if "alarms" in records:
-                a = np.asarray(records["alarms"][i, idx], bool)
-                if self.last_alarms is None:
-                    self.last_alarms = np.zeros((len(self.names), a.shape[1]), bool)
-                self.last_alarms[b] = _edges(a, t, self.alarm_names, self.last_alarms[b],
-                                             lambda tt, code, state: add(b, tt, "ecs", code, state))
-            self.last_relief[b] = _edges(records["relief_open"][i, idx], t,
-                                         [f"relief_valve_{r}_rail" for r in RAILS], self.last_relief[b],
-                                         lambda tt, code, state: add(b, tt, "plant", code, state))
+        """Event rows where the ECS mode, an alarm or a relief valve changes between kept
+        records (or from the chunk before), in the order (scenario, mode/alarms/relief,
+        record, flag). For the whole chunk at once: a loop over the scenarios took 5.7 ms
+        per chunk of 256 scenarios x 10 records, 3 % of a fused run."""
+        rows = slice(offset, offset + keep.shape[0])
+        on_off = lambda v: "on" if v else "off"
+        # per kind: source, code of flag j, state and detail of a value, flags (B, T, N), their last values
+        kinds = []
+        if "ecs_mode" in records:
+            kinds.append(("ecs", lambda j: "mode", lambda v: "", lambda v: self.mode_names.get(int(v), str(int(v))),
+                          np.asarray(records["ecs_mode"], np.int64)[:, :, None], self.last_mode[:, None]))
+        if "alarms" in records:
+            a = np.asarray(records["alarms"], bool)
+            if self.last_alarms is None:
+                self.last_alarms = np.zeros((len(self.names), a.shape[2]), bool)
+            kinds.append(("ecs", lambda j: self.alarm_names[j] if j < len(self.alarm_names) else f"alarm_{j}",
+                          on_off, lambda v: "", a, self.last_alarms))
+        kinds.append(("plant", lambda j: f"relief_valve_{RAILS[j]}_rail", on_off, lambda v: "",
+                      np.asarray(records["relief_open"], bool).reshape(*keep.shape, -1), self.last_relief))
+        found = []
+        for k, (*_, flags, last) in enumerate(kinds):
+            b, r, j, after = _changes(flags, keep, last[rows])
+            last[rows] = after          # a view of the sink's own array (last_mode's too)
+            found.append(np.stack([b, np.full_like(b, k), r, j]))
+        found = np.concatenate(found, axis=1)
+        for b, k, r, j in found[:, np.lexsort(found[::-1])].T:
+            source, code, state, detail, flags, _ = kinds[k]
+            v = flags[b, r, j]
+            self.event_rows.append({"scenario": self.names[b + offset], "t_s": float(t_s[r]), "source": source,
+                                    "code": code(j), "state": state(v), "detail": detail(v)})
 
     def timeseries(self) -> pd.DataFrame:
         if self.out is not None:
@@ -361,16 +367,20 @@ def _signal_widths(spec) -> dict:
     return {"crank_deg": 1, "speed_rpm": 1, "rail_p_bar": 1, "p_cyl_bar": c, "v_cyl_l": c, "heat_rate_kw": c}
 
 
-def _edges(flags, t, names, prev, add):
-    """on/off events where a (T, N) flag array changes, starting from `prev` (N,);
-    returns the last flags."""
-    flags = np.asarray(flags, bool)
-    if flags.ndim == 1:
-        flags = flags[:, None]
-    change = np.concatenate([np.asarray(prev, bool)[None, :], flags], axis=0)
-    for r, j in zip(*np.nonzero(change[1:] != change[:-1])):
-        add(t[r], names[j] if j < len(names) else f"alarm_{j}", "on" if flags[r, j] else "off")
-    return flags[-1]
+def _changes(flags, keep, last):
+    """Where kept records change. flags (B, T, N), keep (B, T), last (B, N) the flags
+    before the chunk: (b, r, j) of each flag that differs at a kept record from the kept
+    record before it (or from `last`), row-major; and the flags after the chunk."""
+    b_n, t_n = keep.shape
+    upto = np.maximum.accumulate(np.where(keep, np.arange(t_n), -1), axis=1)   # last kept at or before r
+    before = np.concatenate([np.full((b_n, 1), -1), upto[:, :-1]], axis=1)
+    prev = np.take_along_axis(flags, np.maximum(before, 0)[:, :, None], axis=1)
+    prev = np.where((before >= 0)[:, :, None], prev, last[:, None, :])
+    b, r, j = np.nonzero((flags != prev) & keep[:, :, None])
+    seen = upto[:, -1] >= 0
+    after = np.array(last, copy=True)
+    after[seen] = flags[seen, upto[seen, -1]]
+    return b, r, j, after
 
 
 def _describe(obj, skip=("t_on_s", "t_off_s")) -> str:

@@ -257,6 +257,7 @@ class ReferenceECS:
         bundle, arrays = self._params
         state, packed = _host_step(arrays, state, sensors, bundle=bundle, io=io, period=self.period_s)
         return state, np.asarray(packed)
+
     def status(self, state: ECSState) -> dict:
         """Batched: mode (B,) int32 (`mode_names`), alarms (B, A) bool (`alarm_names`),
         fuel_mode (B,) int32 (`fuel_mode_names`), gas_share (B,) fraction of the commanded

@@ -1,5 +1,7 @@
 """The reference ECS's alarms, slowdown, start retry, timing maps and diesel/gas transfer:
 the small pieces against hand-computed values, then closed loop on the x62df."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,7 +14,7 @@ from enginesim.ecs import ReferenceECS, dualfuel, timing
 from enginesim.ecs.alarms import alarm_names, debounce, latch
 from enginesim.ecs.ccm import ccm_watch, cut_out
 from enginesim.ecs.governor import slowdown_setpoint
-from enginesim.ecs.sensing import pick, redundancy_alarms
+from enginesim.ecs.sensing import angle_speed, pick, redundancy_alarms, vote
 from enginesim.ecs.sequence import (AIR, FIRING, MODE_NAMES, RUNNING, START_WAIT, STOPPED, UNKNOWN,
                                     Sequence, StartLimits, advance_sequence, retrying)
 
@@ -30,6 +32,36 @@ def test_disagreement_alarm_needs_the_debounce_and_clears_at_once():
         seen.append(bool(dis))
         assert not lost
     assert seen == [False, False, False, True, True, False, False, False, False]
+
+
+def test_crank_angle_speed_is_the_wrapped_angle_rate_of_the_pickups_valid_now_and_then():
+    idx, prev = jnp.asarray([2, 3]), jnp.asarray([350.0, 352.0])
+    values = jnp.asarray([0.0, 0.0, 5.0, 8.0])                # both turned 15 or 16 deg, across 360
+    rpm, ok, a, v = angle_speed(values, jnp.ones(4), idx, prev, jnp.asarray([True, True]), 0.01)
+    assert float(rpm) == pytest.approx(15.5 / 0.01 / 6.0) and bool(ok)    # 258.3 rpm
+    assert a.tolist() == [5.0, 8.0] and v.tolist() == [True, True]
+    # crank_b invalid before: crank_a alone; backwards across 0 deg: negative
+    rpm, ok, _, _ = angle_speed(values, jnp.ones(4), idx, prev, jnp.asarray([True, False]), 0.01)
+    assert float(rpm) == pytest.approx(15.0 / 0.06)
+    rpm, _, _, _ = angle_speed(jnp.asarray([0.0, 0.0, 355.0, 0.0]), jnp.ones(4), idx, jnp.asarray([5.0, 0.0]),
+                               jnp.asarray([True, False]), 0.01)
+    assert float(rpm) == pytest.approx(-10.0 / 0.06)
+    rpm, ok, _, _ = angle_speed(values, jnp.asarray([1.0, 1.0, 0.0, 1.0]), idx, prev, jnp.asarray([True, False]), 0.01)
+    assert not bool(ok) and float(rpm) == 0.0
+
+
+@pytest.mark.parametrize("b,third,third_ok,want", [
+    (85.0, 80.1, True, 80.0),        # b reads high: a agrees with the crank-angle speed
+    (75.0, 75.2, True, 75.0),        # a reads high: b agrees
+    (85.0, 90.0, True, 82.5),        # neither within tol of the third: the mean
+    (85.0, 80.1, False, 82.5),       # no third opinion: the mean
+    (81.5, 81.5, True, 80.75),       # within tol of each other: the mean, whatever the third says
+])
+def test_disagreeing_pickups_are_voted_on_with_the_crank_angle_speed(b, third, third_ok, want):
+    values, idx, valid = jnp.asarray([80.0, b]), jnp.asarray([0, 1]), jnp.ones(2)
+    mean, _, spread = pick(values, valid, idx)
+    got = vote(mean, spread, values, idx, F(third), jnp.asarray(third_ok), 1.94)
+    assert float(got) == pytest.approx(want)
 
 
 def test_sensor_loss_alarm_and_the_healthy_sensor_is_used():
@@ -182,25 +214,31 @@ class Tap:
         return self.inner.step(state, sensors, t_s)
 
 
-def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62):
-    """Host mode calls `step_packed` on the dispatch's packed result, or `step` on NumPy
-    sensors where a controller has no `step_packed`: both must give the same run bit for
-    bit, and `step` on NumPy the same state and commands as on JAX arrays, as NumPy arrays."""
-    params = plant.make_params(x62)
-    ecs = ReferenceECS(x62, params)
+@pytest.fixture(scope="module")
+def tapped(x62):
+    """(the reference ECS, its host-mode calls by `step` on NumPy dicts, their run, the scenarios)."""
+    ecs = ReferenceECS(x62, plant.make_params(x62))
     tap = Tap(ecs)
     scs = [es.Scenario(name="start", duration_s=0.5, initial=es.Initial(crank_deg=212.0),
                        commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=36.0)]),
            es.Scenario(name="warm", duration_s=0.5, initial=es.Initial(speed_rpm=80.0),
                        commands=[es.Command(t_s=0.0, speed_setpoint_rpm=85.0)], load=es.Load(scale=0.6))]
-    by_dicts = es.simulate(x62, scs, controller=tap, mode="host", devices=1)
-    assert len(tap.calls) == 50
+    return ecs, tap.calls, es.simulate(x62, scs, controller=tap, mode="host", devices=1), scs
+
+
+def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62, tapped):
+    """Host mode calls `step_packed` on the dispatch's packed result, or `step` on NumPy
+    sensors where a controller has no `step_packed`: both must give the same run bit for
+    bit, and `step` on NumPy the same state and commands as on JAX arrays, as NumPy arrays."""
+    ecs, calls, by_dicts, scs = tapped
+    params = ecs.plant_params
+    assert len(calls) == 50
     packed = es.simulate(x62, scs, controller=ecs, mode="host", devices=1)
     pd.testing.assert_frame_equal(packed.timeseries(), by_dicts.timeseries(), check_exact=True)
     pd.testing.assert_frame_equal(packed.events(), by_dicts.events(), check_exact=True)
     assert packed.events().source.eq("ecs").any()
     fired = False
-    for state, sensors, t_s in tap.calls[::7]:
+    for state, sensors, t_s in calls[::7]:
         assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(sensors))
         # a float32 run hands the controller float32 sensors (bus_ok was float64 under x64)
         assert {v.dtype for v in jax.tree.leaves(sensors) if v.dtype.kind == "f"} == {np.dtype(params.dt_s.dtype)}
@@ -212,6 +250,28 @@ def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62):
             assert np.asarray(u).dtype == v.dtype and np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True)
         fired |= bool(np.max(cmd_np.inj_dur[1]) > 0.0)
     assert fired          # the warm engine injects: the comparison covers the injection
+
+
+def test_a_pickup_reading_high_is_outvoted_by_the_crank_angle_speed_where_there_is_one(x62, tapped):
+    """The warm scenario's last call with speed_b reading 5 rpm high: the ECS's speed is
+    speed_a's reading, the crank-angle pickups having turned at speed_a's rate; with the
+    vote off (an engine without crank-angle pickups) the two pickups' mean."""
+    ecs, calls, _, _ = tapped
+    state, sensors, t_s = calls[-1]
+    a, b = (x62.sensor_names.index(n) for n in ("speed_a", "speed_b"))
+    x = dict(sensors, values=sensors["values"].copy())
+    x["values"][:, b] += 5.0
+    speed_a = x["values"][1, a]
+    assert 79.0 < speed_a < 90.0              # the warm engine heading for 85 rpm
+    got = ecs.step(state, x, t_s)[0].speed_rpm[1]
+    assert got == pytest.approx(speed_a, abs=1e-5)
+    blind = ReferenceECS(x62, ecs.plant_params)
+    blind.params = dataclasses.replace(blind.params, crank_vote=jnp.zeros_like(blind.params.crank_vote))
+    mean = (speed_a + x["values"][1, b]) / 2.0                 # 2.5 rpm above speed_a, and noise
+    assert blind.step(state, x, t_s)[0].speed_rpm[1] == pytest.approx(mean, abs=1e-4)
+    # an engine file without crank-angle pickups turns the vote off
+    spec = dataclasses.replace(x62, sensors=tuple(s for s in x62.sensors if s.signal != "crank_deg"))
+    assert float(ReferenceECS(spec, plant.make_params(spec)).params.crank_vote) == 0.0
 
 
 # ------------------------------------------------------------------ closed loop, x62df
@@ -329,5 +389,9 @@ def test_sensor_disagreement_and_loss_alarms(loop):
     assert alarm_times(ev, "rail_sensor_lost") == pytest.approx([4.0], abs=0.02)
     assert alarm_times(ev, "rail_sensor_lost", "off") == pytest.approx([8.0], abs=0.02)
     assert not alarm_times(ev, "rail_sensor_disagree") and not alarm_times(ev, "speed_pickup_lost")
-    avg, _ = rev_mean(g, 60.0)
-    assert np.all(np.abs(avg - 60.0) < 3.5)                  # the mean of the pickups is 2.5 rpm off
+    avg, ta = rev_mean(g, 60.0)
+    assert np.all(np.abs(avg - 60.0) < 1.6)                  # the warm start's settling: 1.44 rpm
+    # speed_b reads 5 rpm high: the crank-angle pickups' speed agrees with speed_a, which
+    # governs (on the pickups' mean the engine ran 2.5 rpm low, down to 58.1 rpm); without
+    # the fault the engine runs at 60.2-61.0 rpm then
+    assert avg[(ta > 2.5) & (ta < 6.0)].min() > 59.5

@@ -17,6 +17,9 @@ Decisions (all settings are estimates for the class; `ECSSettings` can change th
   start_retry from the first failed attempt to the end of the start; start_failed from
   the last failed attempt until a new start order; gas_trip from the trip until the
   operator orders diesel (the acknowledgement).
+- two speed pickups that disagree beyond the tolerance: the one the crank-angle pickups'
+  speed (their angle's rate over the period) agrees with governs; where neither does,
+  their mean (the disagreement alarm is raised either way).
 - a new start order after a failed start: the start order is withdrawn (start false or
   stop) and given again; a trip back to diesel likewise needs diesel, then gas, ordered.
 """
@@ -42,7 +45,7 @@ from .balancing import balance
 from .ccm import ccm_watch, cut_out
 from .governor import governor, slowdown_setpoint, torque_limit
 from .rail import rail_owner, rail_pi, rail_setpoint_bar
-from .sensing import pick, redundancy_alarms
+from .sensing import angle_speed, pick, redundancy_alarms, vote
 from .sequence import (AIR, FIRING, MODE_NAMES, RUNNING, SHUTDOWN, START_WAIT, STOPPED, UNKNOWN,
                        Sequence, StartLimits, advance_sequence, retrying)
 
@@ -112,6 +115,9 @@ class ECSParams:
     rail_takeover_s: jnp.ndarray     # ... before the rail backup takes over
     cylinder_ccm: jnp.ndarray        # (C,) 0-based module of each cylinder
     speed_idx: jnp.ndarray           # (2,) sensor indices of the speed pickups
+    crank_idx: jnp.ndarray           # (2,) the crank-angle pickups (a third speed opinion)
+    crank_vote: jnp.ndarray          # 1.0: the engine has crank-angle pickups (a float: host
+                                     # mode packs the parameters by dtype)
     rail_idx: jnp.ndarray            # (2,) rail pressure sensors
     speed_tol_rpm: jnp.ndarray
     rail_tol_bar: jnp.ndarray
@@ -148,12 +154,16 @@ class ECSState:
     fuel_cmd: jnp.ndarray            # fraction of rated fuel per cycle
     speed_rpm: jnp.ndarray           # the ECS's speed measurement
     rail_set_bar: jnp.ndarray
+    crank_deg: jnp.ndarray           # (2,) the crank-angle pickups' last readings
+    crank_ok: jnp.ndarray            # (2,) bool: ... and whether they were valid
 
 
-def _sensor_indices(spec: EngineSpec, signal: str) -> np.ndarray:
+def _sensor_indices(spec: EngineSpec, signal: str, required: bool = True) -> np.ndarray | None:
     names = spec.sensor_names
     idx = [names.index(s.name) for s, i in spec.sensor_channels() if s.signal == signal and i is None]
     if not idx:
+        if not required:
+            return None
         raise ValueError(f"the reference ECS needs a {signal} sensor in engine {spec.name}")
     return np.asarray((idx * 2)[:2], np.int32)
 
@@ -188,6 +198,7 @@ class ReferenceECS:
         dt = params.dt_s.dtype
         f = lambda v: jnp.asarray(v, dt)
         rated = spec.engine.rated_speed_rpm
+        crank = _sensor_indices(spec, "crank_deg", required=False)
         self.params = ECSParams(
             rated_rpm=f(rated), rated_fuel_kg=f(spec.rated_fuel_kg_per_cycle),
             start=StartLimits(firing_rpm=f(0.10 * rated), air_cut_rpm=f(0.22 * rated), min_inject_bar=f(300.0),
@@ -201,6 +212,8 @@ class ReferenceECS:
             rail_takeover_s=f(st.detect_s if st.rail_takeover_s is None else st.rail_takeover_s),
             cylinder_ccm=jnp.asarray(np.asarray(spec.ccm.cylinder_ccm) - 1, jnp.int32),
             speed_idx=jnp.asarray(_sensor_indices(spec, "speed_rpm")),
+            crank_idx=jnp.asarray(np.zeros(2, np.int32) if crank is None else crank),
+            crank_vote=f(crank is not None),
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
             speed_tol_rpm=f(st.speed_tol_frac * rated), rail_tol_bar=f(st.rail_tol_bar),
             disagree_s=f(st.disagree_s),
@@ -234,7 +247,8 @@ class ReferenceECS:
                         fcv_pct=z, pilot_integ=z + 5.0, ccm_dead_s=jnp.zeros((b, self.spec.ccm.count), dt),
                         disagree_s=jnp.zeros((b, 3), dt), transfer=z, gas_blocked=no, fuel_mode=zi,
                         gas_share=z, tripped=jnp.zeros((b, 2), bool), alarms=jnp.zeros((b, len(self.alarm_names)), bool), fuel_cmd=z,
-                        speed_rpm=z, rail_set_bar=z + 600.0)
+                        speed_rpm=z, rail_set_bar=z + 600.0, crank_deg=jnp.zeros((b, 2), dt),
+                        crank_ok=jnp.zeros((b, 2), bool))
 
     def step(self, state: ECSState, sensors: dict, t_s):
         """Traced (fused mode) or on JAX arrays: JAX commands. On NumPy sensors the commands
@@ -302,6 +316,11 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     # measurements and their redundancy
     values, valid = x["values"], x["valid"]
     speed, speed_ok, speed_spread = pick(values, valid, ep.speed_idx)
+    # pickups that disagree: the one the crank-angle pickups' speed agrees with governs
+    crank_rpm, crank_ok, crank_deg, crank_valid = angle_speed(values, valid, ep.crank_idx, s.crank_deg,
+                                                              s.crank_ok, period)
+    speed = vote(speed, speed_spread, values, ep.speed_idx, crank_rpm, crank_ok & (ep.crank_vote > 0.5),
+                 ep.speed_tol_rpm)
     rail_bar, rail_ok, rail_spread = pick(values, valid, ep.rail_idx)
     speed_dis, speed_lost, t_speed = redundancy_alarms(valid, ep.speed_idx, speed_spread, ep.speed_tol_rpm,
                                                        s.disagree_s[0], period, ep.disagree_s)
@@ -378,7 +397,7 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
                      disagree_s=jnp.stack([t_speed, t_rail, df.t_pilot]), transfer=df.transfer,
                      gas_blocked=df.blocked, fuel_mode=df.fuel_mode, gas_share=df.gas_share, tripped=tripped,
                      alarms=jnp.stack([jnp.asarray(a, bool) for a in flags]), fuel_cmd=fuel_cmd,
-                     speed_rpm=speed, rail_set_bar=rail_set)
+                     speed_rpm=speed, rail_set_bar=rail_set, crank_deg=crank_deg, crank_ok=crank_valid)
     return state, commands
 
 

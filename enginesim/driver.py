@@ -381,8 +381,8 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     for a progress bar on stderr. `out`: a results directory the timeseries is streamed to
     chunk by chunk (memory then stays flat with the horizon); `Results.write(out)` adds the
     other tables and the manifest. `max_batch`: the most scenarios run at once (default:
-    what fits in a quarter of the memory); larger batches run as equal sub-batches through
-    one compiled program, with the same results. `shape`: an `es.BatchShape` to pad to
+    what fits in a quarter of the memory, the machine's and an accelerator's own); larger
+    batches run as equal sub-batches through one compiled program, with the same results. `shape`: an `es.BatchShape` to pad to
     (rows per sub-batch, fault slots, ...), so that batches of different sizes share one
     compiled program. `out_part`: the name prefix of the streamed timeseries parts.
     `tile_rows`: the most rows a device steps at once (its rows then run tile after tile;
@@ -417,7 +417,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))
     if max_batch is None:
-        max_batch = _fitting_batch(spec, batch, n_chunk)
+        max_batch = _fitting_batch(spec, batch, n_chunk, devs)
     if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
         raise ScenarioError(f"max_batch: expected a positive integer, got {max_batch!r}")
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
@@ -470,10 +470,12 @@ def _tiling(per_dev, devs, tile_rows):
     return n * tile, tile
 
 
-def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
-    """How many scenarios fit in a quarter of the machine's memory: the state, the scenario
-    params (their fault table is the larger) and a chunk of records per scenario, each held
-    a few times over (device, host, table)."""
+def _fitting_batch(spec, batch, n_chunk, devs=(), share=0.25) -> int:
+    """How many scenarios fit in a quarter of the machine's memory, and of the devices' own
+    where every device reports it (an accelerator's `memory_stats()["bytes_limit"]`; CPU
+    devices report none, their memory is the machine's): the state, the scenario params
+    (their fault table is the larger) and a chunk of records per scenario, each held a few
+    times over (device, host, table)."""
     state_b = sum(x.nbytes for x in jax.tree.leaves((batch.state, batch.scen))) / len(batch.names)
     cols = 16 + 4 * spec.n_cyl + spec.fuel_pumps.count + 32
     per = 4 * state_b + 4 * n_chunk * cols * 8
@@ -481,7 +483,19 @@ def _fitting_batch(spec, batch, n_chunk, share=0.25) -> int:
         mem = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         mem = 8 << 30
+    own = [_device_bytes(d) for d in devs]
+    if own and all(own):
+        mem = min(mem, sum(own))
     return max(8, int(share * mem / per))
+
+
+def _device_bytes(dev) -> int | None:
+    """A device's own memory in bytes, where it reports it."""
+    try:
+        stats = dev.memory_stats()
+    except Exception:  # noqa: BLE001  (backends without the call raise their own errors)
+        return None
+    return int(stats["bytes_limit"]) if stats and stats.get("bytes_limit") else None
 
 
 def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, offset, mode, dtype, dt_s, n_ecs,

@@ -2,6 +2,7 @@
 mode, a numerically failing scenario isolated from its batch, a mixed-fault batch equal to
 the same scenarios run one by one, crank-angle windows, results written and read back."""
 import dataclasses
+import os
 
 import jax
 import numpy as np
@@ -277,6 +278,34 @@ def test_sub_batches_give_the_same_results(fused):
         pd.testing.assert_frame_equal(getattr(res, name)(), getattr(fused, name)())
     es.simulate("x62df", mixed(), windows=[WIN], max_batch=2)
     assert _fused_chunk._cache_size() == size
+
+
+class _Accelerator:
+    """A device that reports its own memory, as a GPU does."""
+    def __init__(self, limit):
+        self.limit = limit
+
+    def memory_stats(self):
+        return None if self.limit is None else {"bytes_limit": self.limit, "bytes_in_use": 0}
+
+
+def test_sub_batches_fit_the_devices_own_memory_where_they_report_it(x62):
+    """The default sub-batch: a quarter of the machine's memory over the bytes a scenario
+    needs, or of the devices' own memory (summed over them) where every device reports it
+    and it is less; CPU devices report none."""
+    from enginesim import driver, plant
+    from enginesim.scenario import make_batch
+    params = plant.make_params(x62)
+    batch = make_batch(x62, params, mixed())
+    host = driver._fitting_batch(x62, batch, 100)
+    assert host > 1000 and driver._fitting_batch(x62, batch, 100, jax.devices()) == host
+    big = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(big)] * 2) == host
+    tenth = driver._fitting_batch(x62, batch, 100, [_Accelerator(big // 20)] * 2)
+    assert tenth == pytest.approx(host / 10, abs=1)
+    # one device that does not report: the machine's memory
+    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(big // 20), _Accelerator(None)]) == host
+    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(1 << 20)]) == 8      # the floor
 
 
 @pytest.fixture(scope="module")

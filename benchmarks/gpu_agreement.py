@@ -1,7 +1,8 @@
 """Accelerator-versus-CPU agreement: the same mixed batch (a start from 100 deg, a CCM
 dropout, a lost rail-pressure sensor, a load step, a transfer to gas operation)
 run on the default device (a GPU where there is one) and on two CPU devices of the same
-machine. Prints one JSON line: per signal the worst difference as a share of its range,
+machine. Prints one JSON line: whether a second run on the default device repeats the
+first bit for bit (determinism), per signal the worst difference as a share of its range,
 the worst of them, whether the events and the cycle tables agree, and a verdict at the
 tolerance the test suite holds host mode to against fused mode (2e-3 of a signal's range;
 cycles within 0.1 % or 0.05 bar).
@@ -78,9 +79,12 @@ def main():
     cpu = jax.devices("cpu")
     sc = mixed(a.seconds)
     acc = es.simulate("x62df", sc, devices=acc_dev)
+    again = es.simulate("x62df", sc, devices=acc_dev)
     ref = es.simulate("x62df", sc, devices=cpu[:min(2, len(cpu))])
     row = dict(device=acc_dev[0].device_kind, platform=acc_dev[0].platform, reference=f"{min(2, len(cpu))} cpu",
-               seconds=a.seconds, scenarios=len(sc), tolerance=TOL, jax=jax.__version__, **compare(acc, ref))
+               seconds=a.seconds, scenarios=len(sc), tolerance=TOL, jax=jax.__version__,
+               repeat_identical=bool(acc.timeseries().equals(again.timeseries()) and acc.events().equals(again.events())),
+               **compare(acc, ref))
     print(json.dumps(row), flush=True)
     if a.out:
         with open(a.out, "w") as f:

@@ -3,10 +3,13 @@ a run compiles, in both modes, lowers for CUDA (`jax.export` with platforms=("cu
 traces with CUDA's lowering rules on this machine). A host callback, a CPU-only custom
 call or an op without a GPU lowering makes the export raise. The programs are captured
 from a real `simulate` call and exported as a GPU run would build them: all rows in one
-tile (`simulate` tiles rows only on CPU), on one device or a mesh of two."""
+tile (`simulate` tiles rows only on CPU), on one device or a mesh of two. Their jaxprs
+also hold nothing that a GPU would run differently from the CPU: no float scatter-add
+(atomics, in no fixed order) and no matrix product at default precision (TF32)."""
 import re
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -67,3 +70,34 @@ def test_every_program_of_a_run_lowers_for_cuda(monkeypatch, mode, n_dev):
         assert re.findall(r"custom_call @([\w.]+)", exp.mlir_module()) == [], name
         if name != "_host_step":     # the controller's own program is one device's
             assert exp.nr_devices == n_dev, name
+
+
+def _equations(jaxpr):
+    """Every equation of a jaxpr and of the jaxprs in its equations' parameters."""
+    for e in getattr(jaxpr, "jaxpr", jaxpr).eqns:
+        yield e
+        for v in e.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                if hasattr(getattr(sub, "jaxpr", sub), "eqns"):
+                    yield from _equations(sub)
+
+
+@pytest.mark.parametrize("mode", ["fused", "host"])
+def test_no_program_holds_order_dependent_scatters_or_default_precision_products(monkeypatch, mode):
+    """On a GPU a float scatter-add runs as atomics whose order changes from run to run (the
+    sums with it), and float32 matrix products run in TF32 by default: either would break
+    determinism or the agreement with the CPU. The plant writes with plain scatters (each
+    slot once, or twice with equal values) and has no products; a new one must ask for
+    HIGHEST precision."""
+    seen = _capture(monkeypatch, mode, 1)
+    for name, (fn, args, kwargs) in seen.items():
+        eqns = list(_equations(fn.trace(*args, **{**kwargs, "tile": None} if "tile" in kwargs else kwargs).jaxpr))
+        prims = {e.primitive.name for e in eqns}
+        if name != "_host_step":          # the walk reaches the loops' bodies (the ECS has none)
+            assert {"scatter", "scan", "cond"} <= prims, name
+        for e in eqns:
+            if e.primitive.name in ("scatter-add", "scatter_add", "scatter-mul", "scatter_mul"):
+                assert not jnp.issubdtype(e.invars[0].aval.dtype, jnp.floating), (name, str(e)[:200])
+            if e.primitive.name == "dot_general":
+                assert e.params["precision"] is not None and all(
+                    p == jax.lax.Precision.HIGHEST for p in e.params["precision"]), (name, str(e)[:200])

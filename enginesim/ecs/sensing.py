@@ -41,9 +41,9 @@ def vote(mean, spread, values, idx, third, third_ok, tol):
 
 
 def redundancy_alarms(valid, idx, spread, tol, timer, period, delay):
-    """(disagree, lost, timer): disagreement beyond `tol` for `delay` (both valid; one
-    reading cannot be told right from the other, so the ECS keeps their mean and alarms),
-    and the loss of any of the sensors (its loop outside the 4-20 mA band)."""
+    """(disagree, lost, timer): disagreement beyond `tol` for `delay` (both valid; alarmed
+    whether or not a third opinion settles which reading governs, see `vote`), and the
+    loss of any of the sensors (its loop outside the 4-20 mA band)."""
     timer, disagree = debounce(timer, spread > tol, period, delay)
     lost = jnp.any(valid[idx] <= 0.5)
     return disagree, lost, timer

@@ -28,7 +28,9 @@ import pandas as pd
 
 VERDICT_COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
 # worst first: a scenario's verdict is the worst of its requirements' (and "error" if it failed)
-VERDICT_RANK = {"error": 0, "fail": 1, "skipped": 2, "pass": 3}
+# worst first: an unexpected pass fails a campaign as a failure does; a known failure
+# (xfail) ranks below them, above a requirement not judged (skipped) and a pass
+VERDICT_RANK = {"error": 0, "fail": 1, "xpass": 2, "xfail": 3, "skipped": 4, "pass": 5}
 DERIVED = ("speed_cycle_rpm", "pmax_spread_bar", "imep_spread_bar")
 _KEYS = {"scenario", "t_s", "cycle"}
 
@@ -248,7 +250,7 @@ def series(results, scenario: str, signal: str) -> pd.DataFrame:
 
 def scenario_verdicts(results) -> pd.Series:
     """Per scenario (run order) the worst verdict of its requirements: error (also when the
-    simulation failed), fail, skipped, pass; "none" where it has no verdict."""
+    simulation failed), fail, xpass, xfail, skipped, pass; "none" where it has no verdict."""
     t = tables(results)
     v = t.verdicts
     rank = v.verdict.map(VERDICT_RANK).groupby(v.scenario).min() if len(v) else pd.Series(dtype=float)

@@ -17,6 +17,7 @@ import tomllib
 import types
 import typing
 from dataclasses import dataclass
+from fnmatch import fnmatchcase
 from pathlib import Path
 
 from . import faults as flt
@@ -504,6 +505,10 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
             fail(where, f"name: duplicate requirement name {r.name!r}")
         if not any(r.selects(e.scenario.name, e.scenario.tags) for e in entries):
             fail(where, "scenarios/tags: selects no scenario of the campaign")
+        for pat in r.xfail:
+            if not any(r.selects(e.scenario.name, e.scenario.tags) and fnmatchcase(e.scenario.name, pat)
+                       for e in entries):
+                fail(where, f"xfail: pattern {pat!r} matches no scenario the requirement selects")
         names.add(r.name)
         requirements.append(r)
     digest = hashlib.sha256(text.encode()).hexdigest()

@@ -183,7 +183,8 @@ class Falsifier:
     def _judge(self, part, tables):
         out = []
         for c in part:
-            reqs = [dataclasses.replace(r, scenarios=(c.scenario.name,), tags=())
+            # known failures (xfail) are the campaign's bookkeeping: the search counts every violation
+            reqs = [dataclasses.replace(r, scenarios=(c.scenario.name,), tags=(), xfail=(), xfail_reason="")
                     for r in self.campaign.requirements if r.selects(c.base.scenario.name, c.base.scenario.tags)]
             one = {n: t[t.scenario == c.scenario.name] for n, t in tables.items()}
             v = judge(reqs, one["scenarios"], one["timeseries"], one["cycles"], one["events"])

@@ -1,8 +1,9 @@
 """JUnit XML for CI: one testsuite per scenario (properties: seed, scenario hash, engine,
 faults and a one-line command that replays the scenario alone), one testcase per
 requirement judged on it. failure = requirement violated (margin and time in the
-message), error = the scenario failed numerically or crashed, skipped = the requirement's
-anchor did not occur."""
+message) or passed where it is listed as a known failure (xpass), error = the scenario
+failed numerically or crashed, skipped = the requirement's anchor did not occur, or it
+failed where the failure is known (xfail, with the reason in the message)."""
 from __future__ import annotations
 
 import math
@@ -11,6 +12,7 @@ import socket
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from .requirements import FAILING
 from .results import _write_atomic
 
 
@@ -26,7 +28,10 @@ def _fmt(x) -> str:
 def write_junit(path, campaign, scenarios, verdicts, manifest) -> Path:
     path = Path(path)
     by = {n: g for n, g in verdicts.groupby("scenario", sort=False)} if len(verdicts) else {}
-    tally = lambda v: {k: int((v.verdict == k).sum()) for k in ("fail", "error", "skipped")}
+    # an unexpected pass fails the campaign, a known failure does not: JUnit has no such
+    # verdicts, so they count as a failure and as skipped
+    tally = lambda v: {"fail": int(v.verdict.isin(FAILING).sum()), "error": int((v.verdict == "error").sum()),
+                       "skipped": int(v.verdict.isin(("skipped", "xfail")).sum())}
     total = tally(verdicts)
     root = ET.Element("testsuites", name=campaign.name, tests=str(len(verdicts)), failures=str(total["fail"]),
                       errors=str(total["error"]), skipped=str(total["skipped"]),
@@ -56,7 +61,11 @@ def write_junit(path, campaign, scenarios, verdicts, manifest) -> Path:
             elif r.verdict == "error":
                 el = ET.SubElement(case, "error", type="simulation", message=r.message)
                 el.text = r.message
-            elif r.verdict == "skipped":
+            elif r.verdict == "xpass":
+                el = ET.SubElement(case, "failure", type="xpass",
+                                   message=f"unexpected pass: margin {_fmt(r.margin)} {r.unit}")
+                el.text = r.message
+            elif r.verdict in ("skipped", "xfail"):
                 ET.SubElement(case, "skipped", message=r.message)
     ET.indent(root)
     _write_atomic(path, ET.tostring(root, encoding="utf-8", xml_declaration=True))

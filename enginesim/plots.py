@@ -38,7 +38,7 @@ from .analysis import AnalysisError, Tables
 from .units import unit_of
 
 VERDICT_COLORS = {"pass": "tab:green", "fail": "tab:red", "error": "black", "skipped": "tab:gray",
-                  "none": "tab:blue"}
+                  "xfail": "tab:orange", "xpass": "tab:purple", "none": "tab:blue"}
 _MAX_LEGEND = 12
 
 

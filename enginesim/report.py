@@ -15,6 +15,7 @@ import pandas as pd
 
 from . import analysis, plots
 from .analysis import AnalysisError
+from .requirements import VERDICTS
 
 MAX_PLOTTED = 40          # failed scenarios with plots; the rest are listed, still by name
 MAX_EVENT_ROWS = 400
@@ -66,9 +67,10 @@ def _img(fig, alt: str) -> str:
 
 
 def failed_scenarios(results) -> list[str]:
-    """Scenarios (run order) with a failed or erroring requirement or a failed simulation."""
+    """Scenarios (run order) with a failed or erroring requirement (an unexpected pass of a
+    known failure, xpass, included) or a failed simulation."""
     v = analysis.scenario_verdicts(results)
-    return [n for n, k in v.items() if k in ("fail", "error")]
+    return [n for n, k in v.items() if k in ("fail", "xpass", "error")]
 
 
 def _bands(t) -> dict:
@@ -78,7 +80,7 @@ def _bands(t) -> dict:
 
 def _failure_section(t, name: str, bands: dict, plot: bool) -> str:
     sc = t.scenarios[t.scenarios.scenario == name].iloc[0]
-    v = t.verdicts[(t.verdicts.scenario == name) & t.verdicts.verdict.isin(["fail", "error"])]
+    v = t.verdicts[(t.verdicts.scenario == name) & t.verdicts.verdict.isin(["fail", "xpass", "error"])]
     out = [f'<h3 id="{_e(name)}">{_e(name)}</h3>']
     if sc.status != "ok":
         out.append(f'<p class="error">simulation {_e(sc.status)} at {_e(_num(sc.failed_t_s, "s"))}: '
@@ -122,12 +124,13 @@ def render(results, n_worst: int = 15) -> str:
                                       m.get("mode"),
                                       f"{len(sc)}: " + ", ".join(f"{k} {status.get(k, 0)}"
                                                                  for k in ("ok", "failed", "error")),
-                                      ", ".join(f"{k} {counts.get(k, 0)}" for k in ("pass", "fail", "error", "skipped")),
+                                      ", ".join(f"{k} {counts.get(k, 0)}" for k in VERDICTS
+                                                if k not in ("xfail", "xpass") or counts.get(k)),
                                       _num(float(m.get("wall_s", math.nan)), "s"), m.get("exit_code"), m.get("ended")]})
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{_e(title)}</title>\n"
              f"<style>{_CSS}</style>\n</head>\n<body>\n<h1>{_e(title)}</h1>",
              "<h2>Summary</h2>", _table(summary),
-             "<h2>Requirements</h2>", _table(_requirement_counts(v), numeric=("pass", "fail", "error", "skipped")),
+             "<h2>Requirements</h2>", _table(_requirement_counts(v), numeric=VERDICTS),
              f"<h2>Failures ({len(failed)})</h2>"]
     if failed:
         parts.append("<p>" + ", ".join(f'<a href="#{_e(n)}">{_e(n)}</a>' for n in failed) + "</p>")

@@ -38,6 +38,12 @@ meaning for it) and has margin ``within_s - (t_event - a)`` seconds; -inf if non
 
 A scenario that the simulator stopped (status "failed" or "error") is not judged: its rows
 are "error" with NaN margin at the failure time.
+
+Known failures. ``xfail`` lists scenario patterns where the requirement is known to fail
+(a defect of the ECS under test, with ``xfail_reason``: a ticket, say): there a failing
+verdict is "xfail" and does not fail the campaign, and a passing one is "xpass", which
+does (the defect is gone, so the entry must go too: strict, as pytest's ``strict=True``).
+Margins stay as judged.
 """
 from __future__ import annotations
 
@@ -56,6 +62,8 @@ SIGNAL_KINDS = ("always", "eventually", "recovers")
 EVENT_KINDS = ("never", "event_within")
 DERIVED_CYCLE_SIGNALS = ("pmax_spread_bar", "imep_spread_bar", "speed_cycle_rpm")
 COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
+VERDICTS = ("pass", "fail", "error", "skipped", "xfail", "xpass")
+FAILING = ("fail", "xpass")          # the verdicts that fail a campaign (exit code 1)
 TOL_S = 1e-9
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
@@ -122,10 +130,12 @@ class Requirement:
     scenarios: tuple[str, ...] = ("*",)
     tags: tuple[str, ...] = ()
     description: str = ""
+    xfail: tuple[str, ...] = ()      # scenario patterns where it is known to fail
+    xfail_reason: str = ""
 
     def __post_init__(self):
         # accept lists (and a lone string) so that a hand-built Requirement is hashable
-        for key in ("scenarios", "tags"):
+        for key in ("scenarios", "tags", "xfail"):
             v = getattr(self, key)
             object.__setattr__(self, key, (v,) if isinstance(v, str) else tuple(v))
         _validate(self)
@@ -136,6 +146,10 @@ class Requirement:
         if not any(fnmatchcase(name, p) for p in self.scenarios):
             return False
         return not self.tags or bool(set(self.tags) & set(_split_tags(tags)))
+
+    def known_failure(self, name: str) -> bool:
+        """Whether `name` matches one of the `xfail` patterns."""
+        return any(fnmatchcase(name, p) for p in self.xfail)
 
     def unit(self) -> str:
         """The signal's unit from the last _suffix of its name (cylinder indices and
@@ -191,12 +205,16 @@ def _validate(r: Requirement) -> None:
     if r.to_s is not None and r.to_s <= r.from_s:
         raise ValueError(f"to_s: must be greater than from_s ({_g(r.from_s)}), got {_g(r.to_s)}")
     _parse_after(r.after)
-    for key in ("scenarios", "tags"):
+    for key in ("scenarios", "tags", "xfail"):
         v = getattr(r, key)
         if not all(isinstance(p, str) and p for p in v):
             raise ValueError(f"{key}: expected non-empty strings, got {list(v)!r}")
     if not r.scenarios:
         raise ValueError("scenarios: must not be empty")
+    if r.xfail and not r.xfail_reason.strip():
+        raise ValueError("xfail_reason: required with xfail (why the failure is known: a ticket, say)")
+    if r.xfail_reason and not r.xfail:
+        raise ValueError("xfail_reason: given without xfail")
 
 
 def _parse_after(after) -> tuple[str, str]:
@@ -211,7 +229,7 @@ def _parse_after(after) -> tuple[str, str]:
 
 
 _NUMBER_KEYS = ("min", "max", "from_s", "to_s", "within_s", "hold_s")
-_STRING_KEYS = ("name", "kind", "signal", "event", "after", "description")
+_STRING_KEYS = ("name", "kind", "signal", "event", "after", "description", "xfail_reason")
 
 
 def parse_requirement(table: dict) -> Requirement:
@@ -235,7 +253,7 @@ def parse_requirement(table: dict) -> Requirement:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ValueError(f"{key}: expected a number, got {v!r}")
             v = float(v)
-        if key in ("scenarios", "tags"):
+        if key in ("scenarios", "tags", "xfail"):
             if isinstance(v, str):
                 v = (v,)
             elif isinstance(v, list) and all(isinstance(p, str) for p in v):
@@ -572,9 +590,21 @@ def judge(requirements, scenarios: pd.DataFrame, timeseries: pd.DataFrame, cycle
                 out = ("error", math.nan, t_fail, _failure_message(status, failed_t, stage, detail))
             else:
                 out = _judge_one(r, sig, ev, name, end)
+                if r.known_failure(name):
+                    out = _expected_failure(r, *out)
             rows.append((name, r.name, r.kind, what, out[0], out[1], r.unit(), out[2], out[3]))
     df = pd.DataFrame(rows, columns=list(COLUMNS))
     return df.astype({"margin": np.float64, "t_s": np.float64})
+
+
+def _expected_failure(r: Requirement, verdict, margin, t, message):
+    """A verdict where the requirement is known to fail: fail -> xfail, pass -> xpass."""
+    if verdict == "fail":
+        return "xfail", margin, t, f"known failure ({r.xfail_reason}): {message}"
+    if verdict == "pass":
+        return "xpass", margin, t, (f"passed where a failure is known ({r.xfail_reason}): remove the "
+                                    f"scenario from the requirement's xfail; {message}")
+    return verdict, margin, t, message
 
 
 def _judge_one(r: Requirement, sig: _Signals, ev: _Events, scenario: str, end: float):

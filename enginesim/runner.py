@@ -31,7 +31,7 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from .catalog import load_engine
 from .ecs.reference import ECSSettings, ReferenceECS
 from .plant import make_params
-from .requirements import judge
+from .requirements import FAILING, judge
 from .results import _git_revision, _versions, _write_atomic, _write_parquet
 from .scenario import BatchShape
 
@@ -416,7 +416,7 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None) -> Outcom
 def exit_code(scenarios, verdicts) -> int:
     if (scenarios.status != "ok").any():
         return 3
-    if len(verdicts) and (verdicts.verdict == "fail").any():
+    if len(verdicts) and verdicts.verdict.isin(FAILING).any():
         return 1
     return 0
 
@@ -461,11 +461,14 @@ def merge(out, shards) -> Outcome:
 
 
 def counts(verdicts: pd.DataFrame) -> pd.DataFrame:
-    """Pass/fail/error/skipped counts per requirement, in requirement order."""
+    """Pass/fail/error/skipped counts per requirement, in requirement order; xfail and
+    xpass columns too where a verdict is one."""
+    cols = ["pass", "fail", "error", "skipped"]
     if not len(verdicts):
-        return pd.DataFrame(columns=["requirement", "pass", "fail", "error", "skipped"])
+        return pd.DataFrame(columns=["requirement", *cols])
+    cols += [k for k in ("xfail", "xpass") if (verdicts.verdict == k).any()]
     t = (verdicts.groupby(["requirement", "verdict"], sort=False).size().unstack(fill_value=0)
-         .reindex(columns=["pass", "fail", "error", "skipped"], fill_value=0))
+         .reindex(columns=cols, fill_value=0))
     t = t.reindex(list(dict.fromkeys(verdicts.requirement)))
     return t.reset_index()
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .requirements import FAILING
 from .runner import RunError, counts, worst
 
 
@@ -65,7 +66,7 @@ def show(path, n_worst: int = 10) -> str:
                   table(pd.DataFrame({"scenario": bad.scenario, "status": bad.status,
                                       "t_s": [_num(x) for x in bad.failed_t_s],
                                       "stage": bad.failed_stage, "detail": bad.failed_detail}))]
-    fails = v[v.verdict == "fail"]
+    fails = v[v.verdict.isin(FAILING)]
     if len(fails):
         lines += ["", f"violations ({len(fails)}):"] + [f"  {r.scenario} / {r.requirement}: {r.message}"
                                                        for r in fails.head(50).itertuples()]
@@ -86,8 +87,10 @@ class Diff:
 
     @property
     def regressed(self) -> bool:
-        new_fails = self.new_checks is not None and (self.new_checks.verdict.isin(["fail", "error"])).any()
-        return bool(len(self.eroded) or len(self.new_errors) or (self.flips.new != "pass").any() or new_fails)
+        new_fails = self.new_checks is not None and (self.new_checks.verdict.isin([*FAILING, "error"])).any()
+        # a failure since listed as known (fail -> xfail) is the same defect, now tracked
+        worse = (self.flips.new != "pass") & ~((self.flips.old == "fail") & (self.flips.new == "xfail"))
+        return bool(len(self.eroded) or len(self.new_errors) or worse.any() or new_fails)
 
     def report(self) -> str:
         ch = (self.wall_new_s / self.wall_old_s - 1) * 100 if self.wall_old_s > 0 else float("nan")

@@ -431,12 +431,31 @@ EV = {"name": "r", "kind": "event_within", "event": "ccm_*", "within_s": 2.0}
     ({**SIG, "name": "x" * 129}, "name"),
     ({**SIG, "hold_s": 1.0}, "hold_s"),                           # no effect on always
     ({**EV, "signal": "speed_rpm"}, "signal"),                    # no effect on event kinds
+    ({**SIG, "xfail": "s*"}, "xfail_reason"),                     # a known failure needs its reason
+    ({**SIG, "xfail": ["s*"], "xfail_reason": " "}, "xfail_reason"),
+    ({**SIG, "xfail_reason": "ECS-12"}, "xfail_reason"),          # a reason without xfail
+    ({**SIG, "xfail": ["s*", ""], "xfail_reason": "ECS-12"}, "xfail"),
+    ({**SIG, "xfail": 3, "xfail_reason": "ECS-12"}, "xfail"),
 ])
 def test_parse_requirement_errors(table, key):
     with pytest.raises(ValueError) as e:
         parse_requirement(table)
     msg = str(e.value)
     assert msg.startswith(f"{key}: ") and "\n" not in msg, msg
+
+
+def test_known_failures_are_xfail_and_an_unexpected_pass_is_xpass():
+    """xfail patterns: a failing verdict there is "xfail", a passing one "xpass", margins as
+    judged; other scenarios, and a scenario the simulator stopped, are judged as without."""
+    traces = {"drift_a": {"speed_rpm": [30.0, 50.0, 30.0]}, "drift_b": {"speed_rpm": [30.0, 35.0, 30.0]},
+              "other": {"speed_rpm": [30.0, 50.0, 30.0]}, "broken": {"speed_rpm": [30.0, 30.0, 30.0]}}
+    req = parse_requirement({**SIG, "xfail": ["drift_*", "broken"], "xfail_reason": "ECS-12 averaging"})
+    v = judge([req], *tables(traces, failed={"broken": (0.1, "cylinders", "nan")})).set_index("scenario")
+    assert v.verdict.to_dict() == {"drift_a": "xfail", "drift_b": "xpass", "other": "fail", "broken": "error"}
+    assert v.margin["drift_a"] == v.margin["other"] == -10.0 and v.margin["drift_b"] == 5.0
+    assert v.message["drift_a"].startswith("known failure (ECS-12 averaging): ")
+    assert "remove the scenario from the requirement's xfail" in v.message["drift_b"]
+    assert v.message["other"] == v.message["drift_a"].split(": ", 1)[1]
 
 
 def test_judge_takes_a_campaign_sized_table():

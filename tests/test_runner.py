@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 import xmlschema
 
-from enginesim.campaign import parse_campaign
-from enginesim.runner import RunError, exit_code, judge_dir, merge, run_campaign
+from enginesim.campaign import CampaignError, parse_campaign
+from enginesim.runner import RunError, counts, exit_code, judge_dir, merge, run_campaign
 from enginesim.summary import diff, show
 
 CAMPAIGN = """
@@ -189,11 +189,56 @@ def test_judge_rejudges_and_diff_finds_flip_and_erosion(full, tmp_path):
     assert "below_70" in text and "warm_65" in text
 
 
+def test_known_failure_keeps_the_night_green_and_its_unexpected_pass_turns_it_red(full, tmp_path):
+    """EDITED fails warm_65 on below_70. Listed as a known failure there (xfail) the night
+    exits 0, JUnit counts it as skipped with the reason, and `diff` sees no regression in
+    the fail -> xfail flip; listed for warm_6* too, warm_60's pass is an xpass: exit 1, a
+    JUnit failure, and `show` lists it."""
+    import xml.etree.ElementTree as ET
+    schema = xmlschema.XMLSchema(Path(__file__).parent / "data" / "junit.xsd")
+    failing = tmp_path / "failing"
+    shutil.copytree(full.path, failing)
+    assert judge_dir(failing, parse_campaign(EDITED, source="tiny.toml")).code == 1
+    known = tmp_path / "known"
+    shutil.copytree(full.path, known)
+    mark = 'max = 63.2\nxfail = "{}"\nxfail_reason = "ECS-7: governor overshoot"'
+    res = judge_dir(known, parse_campaign(EDITED.replace("max = 63.2", mark.format("warm_65")), source="tiny.toml"))
+    v = res.verdicts.set_index(["scenario", "requirement"]).verdict
+    assert res.code == 0 and v[("warm_65", "below_70")] == "xfail" and (v.drop(("warm_65", "below_70")) != "xfail").all()
+    schema.validate(known / "junit.xml")
+    root = ET.parse(known / "junit.xml").getroot()
+    case = root.find("./testsuite[@name='warm_65']/testcase[@name='below_70']")
+    assert "ECS-7: governor overshoot" in case.find("skipped").get("message")
+    assert int(root.get("failures")) == 0 and int(root.get("skipped")) == int((res.verdicts.verdict.isin(["skipped", "xfail"])).sum())
+    assert "xfail" in counts(res.verdicts).columns
+    assert not diff(failing, known).regressed and diff(known, failing).regressed
+    both = tmp_path / "both"
+    shutil.copytree(full.path, both)
+    res = judge_dir(both, parse_campaign(EDITED.replace("max = 63.2", mark.format("warm_6*")), source="tiny.toml"))
+    v = res.verdicts.set_index(["scenario", "requirement"]).verdict
+    assert res.code == 1 and v[("warm_60", "below_70")] == "xpass" and v[("warm_65", "below_70")] == "xfail"
+    schema.validate(both / "junit.xml")
+    root = ET.parse(both / "junit.xml").getroot()
+    assert root.find("./testsuite[@name='warm_60']/testcase[@name='below_70']/failure").get("type") == "xpass"
+    assert int(root.get("failures")) == int((res.verdicts.verdict == "xpass").sum()) >= 1
+    assert "warm_60 / below_70: passed where a failure is known" in show(both)
+    from enginesim import analysis, report
+    worst = analysis.scenario_verdicts(both)
+    assert worst["warm_60"] == "xpass" and worst["warm_65"] == "xfail"
+    assert "warm_60" in report.failed_scenarios(both) and "warm_65" not in report.failed_scenarios(both)
+    html = report.render(both)
+    assert "xfail 1" in html and 'href="#warm_60"' in html and 'href="#warm_65"' not in html
+    with pytest.raises(CampaignError, match=r"xfail: pattern 'zz\*' matches no scenario"):
+        parse_campaign(EDITED.replace("max = 63.2", mark.format("zz*")), source="tiny.toml")
+
+
 def test_exit_codes_follow_the_contract():
     ok = pd.DataFrame({"status": ["ok", "ok"]})
     v = pd.DataFrame({"verdict": ["pass", "skipped"]})
     assert exit_code(ok, v) == 0
     assert exit_code(ok, v.assign(verdict=["pass", "fail"])) == 1
+    assert exit_code(ok, v.assign(verdict=["pass", "xfail"])) == 0       # a known failure
+    assert exit_code(ok, v.assign(verdict=["xpass", "xfail"])) == 1      # ... that no longer fails
     assert exit_code(pd.DataFrame({"status": ["ok", "failed"]}), v.assign(verdict=["fail", "error"])) == 3
 
 

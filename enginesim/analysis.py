@@ -27,9 +27,9 @@ import numpy as np
 import pandas as pd
 
 VERDICT_COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
-# worst first: a scenario's verdict is the worst of its requirements' (and "error" if it failed)
-# worst first: an unexpected pass fails a campaign as a failure does; a known failure
-# (xfail) ranks below them, above a requirement not judged (skipped) and a pass
+# worst first: a scenario's verdict is the worst of its requirements' (and "error" if it
+# failed); an unexpected pass (xpass) fails a campaign as a failure does, a known failure
+# (xfail) ranks below them and above a requirement not judged (skipped)
 VERDICT_RANK = {"error": 0, "fail": 1, "xpass": 2, "xfail": 3, "skipped": 4, "pass": 5}
 DERIVED = ("speed_cycle_rpm", "pmax_spread_bar", "imep_spread_bar")
 _KEYS = {"scenario", "t_s", "cycle"}

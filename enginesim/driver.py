@@ -382,9 +382,9 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     chunk by chunk (memory then stays flat with the horizon); `Results.write(out)` adds the
     other tables and the manifest. `max_batch`: the most scenarios run at once (default:
     what fits in a quarter of the memory, the machine's and an accelerator's own); larger
-    batches run as equal sub-batches through one compiled program, with the same results. `shape`: an `es.BatchShape` to pad to
-    (rows per sub-batch, fault slots, ...), so that batches of different sizes share one
-    compiled program. `out_part`: the name prefix of the streamed timeseries parts.
+    batches run as equal sub-batches through one compiled program, with the same results.
+    `shape`: an `es.BatchShape` to pad to (rows per sub-batch, fault slots, ...), so that
+    batches of different sizes share one compiled program. `out_part`: the name prefix of the streamed timeseries parts.
     `tile_rows`: the most rows a device steps at once (its rows then run tile after tile;
     default 128 on CPU, where larger tiles outgrow the cache, all rows on other devices);
     results do not depend on it."""

@@ -15,7 +15,7 @@ import pandas as pd
 
 from . import analysis, plots
 from .analysis import AnalysisError
-from .requirements import VERDICTS
+from .requirements import VERDICTS, shown_verdicts
 
 MAX_PLOTTED = 40          # failed scenarios with plots; the rest are listed, still by name
 MAX_EVENT_ROWS = 400
@@ -124,8 +124,7 @@ def render(results, n_worst: int = 15) -> str:
                                       m.get("mode"),
                                       f"{len(sc)}: " + ", ".join(f"{k} {status.get(k, 0)}"
                                                                  for k in ("ok", "failed", "error")),
-                                      ", ".join(f"{k} {counts.get(k, 0)}" for k in VERDICTS
-                                                if k not in ("xfail", "xpass") or counts.get(k)),
+                                      ", ".join(f"{k} {counts.get(k, 0)}" for k in shown_verdicts(counts)),
                                       _num(float(m.get("wall_s", math.nan)), "s"), m.get("exit_code"), m.get("ended")]})
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{_e(title)}</title>\n"
              f"<style>{_CSS}</style>\n</head>\n<body>\n<h1>{_e(title)}</h1>",

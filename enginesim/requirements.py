@@ -64,6 +64,13 @@ DERIVED_CYCLE_SIGNALS = ("pmax_spread_bar", "imep_spread_bar", "speed_cycle_rpm"
 COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
 VERDICTS = ("pass", "fail", "error", "skipped", "xfail", "xpass")
 FAILING = ("fail", "xpass")          # the verdicts that fail a campaign (exit code 1)
+
+
+def shown_verdicts(present) -> list[str]:
+    """The verdict columns of a count table: pass, fail, error and skipped always, xfail
+    and xpass where `present` (verdicts that occur) holds them."""
+    present = set(present)
+    return [k for k in VERDICTS if k not in ("xfail", "xpass") or k in present]
 TOL_S = 1e-9
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")

@@ -31,7 +31,7 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from .catalog import load_engine
 from .ecs.reference import ECSSettings, ReferenceECS
 from .plant import make_params
-from .requirements import FAILING, judge
+from .requirements import FAILING, judge, shown_verdicts
 from .results import _git_revision, _versions, _write_atomic, _write_parquet
 from .scenario import BatchShape
 
@@ -463,10 +463,9 @@ def merge(out, shards) -> Outcome:
 def counts(verdicts: pd.DataFrame) -> pd.DataFrame:
     """Pass/fail/error/skipped counts per requirement, in requirement order; xfail and
     xpass columns too where a verdict is one."""
-    cols = ["pass", "fail", "error", "skipped"]
     if not len(verdicts):
-        return pd.DataFrame(columns=["requirement", *cols])
-    cols += [k for k in ("xfail", "xpass") if (verdicts.verdict == k).any()]
+        return pd.DataFrame(columns=["requirement", *shown_verdicts(())])
+    cols = shown_verdicts(verdicts.verdict)
     t = (verdicts.groupby(["requirement", "verdict"], sort=False).size().unstack(fill_value=0)
          .reindex(columns=cols, fill_value=0))
     t = t.reindex(list(dict.fromkeys(verdicts.requirement)))

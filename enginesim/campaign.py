@@ -22,12 +22,13 @@ from pathlib import Path
 
 from . import faults as flt
 from .catalog import load_engine
+from .controllers import REFERENCE_ENTRY, ControllerSpec, parse_table, reference_spec
 from .ecs.reference import ECSSettings
 from .requirements import Requirement, parse_requirement
 from .scenario import Command, Initial, Load, Scenario, ScenarioError
 from .spec import EngineFileError
 
-MODES = ("fused", "host")
+MODES = ("auto", "fused", "host")     # auto: fused for a fusable controller, host for any other
 DTYPES = ("float32", "float64")
 FAULT_KINDS = {t.__name__: t for t in flt.FAULT_TYPES} | {"PropellerEmergence": flt.PropellerEmergence}
 _PATH = re.compile(r"^[a-z_][a-z0-9_]*(\[\d+\]|\.[a-z_][a-z0-9_]*)*$")
@@ -47,7 +48,7 @@ class Settings:
     dt_s: float = 1e-3
     ecs_period_s: float = 0.01
     record_hz: float = 20.0
-    mode: str = "fused"
+    mode: str = "auto"
     dtype: str = "float32"
     description: str = ""
 
@@ -82,6 +83,10 @@ class Campaign:
     text: str = dataclasses.field(default="", repr=False)
     ecs: ECSSettings = ECSSettings()     # the [ecs] table: the reference ECS's settings
     fuzz: FuzzSettings = FuzzSettings()  # the [fuzz] table: the fault model to fuzz with
+    controller: ControllerSpec = ControllerSpec(entry=REFERENCE_ENTRY)   # [controller], or [ecs]
+    # requirements not yet checked against the controller's names (a [controller] is
+    # loaded at run time): (requirement, its table) pairs, for `check_names`
+    unchecked: tuple = ()
 
     @property
     def name(self) -> str:
@@ -94,6 +99,16 @@ class Campaign:
     def engines(self) -> dict:
         """engine key -> EngineSpec, in first-use order."""
         return {k: load_engine(k) for k in dict.fromkeys(e.engine for e in self.entries)}
+
+    def check_names(self, signals, events) -> None:
+        """CampaignError (one line) unless every requirement's signal and events are among
+        the names given: those of the loaded controller (a run), or the stored columns (a
+        judge). Requirements checked when parsing (the reference ECS's) pass anyway."""
+        for r, where in self.unchecked:
+            try:
+                r.check_names(signals, events)
+            except ValueError as e:
+                raise CampaignError(f"{self.source}: {where}: {e}") from None
 
 
 # ------------------------------------------------------------------------------ typed fields
@@ -438,9 +453,9 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
     except tomllib.TOMLDecodeError as e:
         raise CampaignError(f"{source}: TOML syntax: {e}") from None
     for k in doc:
-        if k not in ("campaign", "ecs", "fuzz", "scenario", "sweep", "requirement"):
-            fail(f"[{k}]", "unknown table (known: [campaign], [ecs], [fuzz], [[scenario]], [[sweep]], "
-                           "[[requirement]])")
+        if k not in ("campaign", "ecs", "controller", "fuzz", "scenario", "sweep", "requirement"):
+            fail(f"[{k}]", "unknown table (known: [campaign], [ecs], [controller], [fuzz], [[scenario]], "
+                           "[[sweep]], [[requirement]])")
     if not isinstance(doc.get("campaign"), dict):
         fail("[campaign]", "missing (name, engine, dt_s, ecs_period_s, record_hz, mode)")
     try:
@@ -451,6 +466,15 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
         ecs = _ecs(doc.get("ecs", {}))
     except ValueError as e:
         fail("[ecs]", e)
+    if "ecs" in doc and "controller" in doc:
+        fail("[controller]", "a campaign has [ecs] (settings of the reference ECS) or [controller] (the ECS "
+                             "under test), not both")
+    try:
+        controller = (parse_table(doc["controller"], base) if "controller" in doc else
+                      reference_spec({k: v for k, v in dataclasses.asdict(ecs).items()
+                                      if k in doc.get("ecs", {})}, str(base or "")))
+    except ValueError as e:
+        fail("[controller]", e)
     try:
         fuzz = _fuzz(doc.get("fuzz", {}))
     except ValueError as e:
@@ -492,13 +516,19 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
         seen[sc.name] = origin
         entries.append(Entry(engine=key, scenario=sc, origin=origin))
 
-    requirements, names = [], set()
-    signals, events = _names(settings, specs)
+    requirements, names, unchecked = [], set(), []
+    # the reference ECS's names are known now; another controller declares its own once it
+    # is loaded (`Campaign.check_names`), so here only what the plant records is known
+    reference = controller.kind == "reference"
+    signals, events = _names(settings, specs, reference)
     for i, t in enumerate(doc.get("requirement", [])):
         where = f"[[requirement]] {i + 1}" + (f" {t.get('name')!r}" if isinstance(t, dict) else "")
         try:
             r = parse_requirement(t)
-            r.check_names(signals, events)
+            if reference:
+                r.check_names(signals, events)
+            else:
+                unchecked.append((r, where))
         except ValueError as e:
             fail(where, e)
         if r.name in names:
@@ -513,17 +543,20 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
         requirements.append(r)
     digest = hashlib.sha256(text.encode()).hexdigest()
     return Campaign(settings=settings, entries=tuple(entries), requirements=tuple(requirements), source=source,
-                    digest=digest, text=text, ecs=ecs, fuzz=fuzz)
+                    digest=digest, text=text, ecs=ecs, fuzz=fuzz, controller=controller, unchecked=tuple(unchecked))
 
 
-def _names(settings, specs) -> tuple[set, set]:
-    """Signals (timeseries and cycle columns) and event codes the campaign's runs can have."""
+def _names(settings, specs, reference=True) -> tuple[set, set]:
+    """Signals (timeseries and cycle columns) and event codes the campaign's runs can have,
+    with the reference ECS's status and alarms where it is the controller."""
     from .driver import event_codes, signal_names
     from .requirements import DERIVED_CYCLE_SIGNALS
     signals, events = set(DERIVED_CYCLE_SIGNALS), set()
     for spec in specs.values():
-        signals |= set(signal_names(spec, dt_s=settings.dt_s, ecs_period_s=settings.ecs_period_s))
-        events |= set(event_codes(spec, ecs_period_s=settings.ecs_period_s, dt_s=settings.dt_s))
+        signals |= set(signal_names(spec, dt_s=settings.dt_s, ecs_period_s=settings.ecs_period_s,
+                                    status=None if reference else {}))
+        events |= set(event_codes(spec, ecs_period_s=settings.ecs_period_s, dt_s=settings.dt_s,
+                                  alarm_names=None if reference else ()))
     return signals, events
 
 

@@ -78,11 +78,26 @@ def _cmd_run(args) -> int:
     try:
         outcome = run_campaign(args.campaign, args.out, shard=shard, resume=args.resume, mode=args.mode,
                                devices=args.devices, only=tuple(args.only or ()), batch=args.batch,
-                               progress=not args.quiet, client=client)
+                               progress=not args.quiet, client=client, controller=args.controller,
+                               controller_settings=_settings(args))
     finally:
         if client is not None:
             client.close()
     return _finish(outcome)
+
+
+def _settings(args) -> tuple:
+    from .controllers import parse_setting
+    try:
+        return tuple(parse_setting(t) for t in args.controller_setting or ())
+    except ValueError as e:
+        raise CampaignError(str(e)) from None
+
+
+def _cmd_interface(args) -> int:
+    from .interface import interface
+    print(interface(args.engine).render(args.format), end="")
+    return 0
 
 
 def _cmd_judge(args) -> int:
@@ -125,7 +140,7 @@ def _cmd_fuzz(args) -> int:
         bar = lambda done, budget, best: print(f"fuzz: {done}/{budget} simulations, lowest relative margin "
                                                f"{best:.4g}", file=sys.stderr, flush=True)
     report = fuzz(campaign, args.budget, batch=args.batch, seed=args.seed, max_faults=args.max_faults,
-                  kinds=kinds, progress=bar)
+                  kinds=kinds, progress=bar, controller=args.controller, controller_settings=_settings(args))
     out = Path(args.out or Path("results") / f"fuzz-{campaign.name}")
     print(report.summary())
     for path in write_report(report, out):
@@ -155,10 +170,26 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _controller_options(p):
+    p.add_argument("--controller", metavar="ENTRY",
+                   help="the ECS under test: package.module:factory, or a path to an FMI co-simulation .fmu "
+                        "(overrides the campaign's [controller])")
+    p.add_argument("--controller-setting", action="append", metavar="KEY=VALUE",
+                   help="a setting of the controller (a TOML value; repeatable; overrides the campaign's)")
+
+
+def _warning(message, category, filename, lineno, file=None, line=None):
+    print(f"enginesim: warning: {message}", file=file or sys.stderr)
+
+
 def main(argv=None) -> int:
     p = _Parser(prog="enginesim", description="Batch simulator of two-stroke marine engines.")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     sub.add_parser("engines", help="list the bundled engines").set_defaults(fn=_cmd_engines)
+    it = sub.add_parser("interface", help="the signals a controller reads and the commands it writes")
+    it.add_argument("engine", help="bundled engine name or engine TOML path")
+    it.add_argument("--format", choices=["md", "csv", "json"], default="md", help="output format (default md)")
+    it.set_defaults(fn=_cmd_interface)
     d = sub.add_parser("demo", help="run an engine at fixed fuel and print its steady state")
     d.add_argument("--engine", default="x62df", help="bundled name or engine TOML path (default x62df)")
     d.add_argument("--seconds", type=float, default=40.0, help="simulated time (default 40)")
@@ -175,7 +206,9 @@ def main(argv=None) -> int:
     r.add_argument("--out", required=True, help="results directory (new, or the interrupted one with --resume)")
     r.add_argument("--shard", help="run the K-th of N deterministic slices, e.g. 2/4")
     r.add_argument("--resume", action="store_true", help="finish an interrupted run: only the missing scenarios")
-    r.add_argument("--mode", choices=["fused", "host"], help="override the campaign's mode")
+    r.add_argument("--mode", choices=["auto", "fused", "host"],
+                   help="override the campaign's mode (auto: fused for a fusable controller, else host)")
+    _controller_options(r)
     r.add_argument("--devices", type=_devices, default=None, help="number of local devices, or all (default)")
     r.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only scenarios whose name matches (fnmatch; repeatable): replays one scenario")
@@ -214,6 +247,7 @@ def main(argv=None) -> int:
                                     "the engine has)")
     fz.add_argument("--out", help="directory for replay.toml, history.parquet, fuzz.json (default results/fuzz-NAME)")
     fz.add_argument("--quiet", action="store_true", help="no progress lines")
+    _controller_options(fz)
     fz.set_defaults(fn=_cmd_fuzz)
     pl = sub.add_parser("plot", help="write PNG plots of a results directory")
     pl.add_argument("dir")
@@ -240,8 +274,11 @@ def main(argv=None) -> int:
     from .runner import RunError
     from .scenario import ScenarioError
     from .analysis import AnalysisError
+    import warnings
     try:
-        return args.fn(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _warning
+            return args.fn(args)
     except (EngineFileError, CampaignError, RunError, ScenarioError, AnalysisError) as e:
         print(f"enginesim: {e}", file=sys.stderr)
         return 2

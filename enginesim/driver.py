@@ -27,18 +27,22 @@ from jax.sharding import PartitionSpec
 
 from . import plant
 from .catalog import load_engine
+from .commands import CommandFrame, first_bad
 from .devices import batch_sharding, pick_devices, replicated, return_free_memory, shard
 from .ecs import ReferenceECS
-from .packing import Bundle, PackedIO, Packer
+from .ecs.protocol import ControllerError, check_protocol, is_fusable
+from .host_adapter import HostAdapter
+from .packing import Bundle, Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
 from .plant.params import BAR
 from .records import Window, command_frame, controller_inputs, plant_frame, resolved_frame
 from .results import RAILS, Failure, RecordSink, Results, column_names, timeseries_columns
-from .scenario import BatchShape, ScenarioError, make_batch
+from .scenario import BatchShape, Scenario, ScenarioError, make_batch
 from .spec import EngineSpec
 
 MODES = ("fused", "host")
+DTYPES = ("float32", "float64")
 # rows a CPU device steps at once (`_by_tiles`): 2048 rows per device ran 1.36x faster in
 # tiles of 128 (1.27x in tiles of 256); at 128 rows, tiles of 64 and 32 were 4 % and 9 % slower
 TILE_ROWS_CPU = 128
@@ -48,10 +52,22 @@ TILE_ROWS_CPU = 128
 @dataclasses.dataclass(frozen=True)
 class Health:
     """(B,) failed flags, the step at the start of the failing period, and the commands
-    held in it (for the replay that names the stage)."""
+    held in it (for the replay that names the stage). cmd_bad: 0, or why the controller
+    stopped the scenario: 1 + the column (`CommandFrame.column_names`) of its first
+    non-finite command, or -1 where the controller reported the scenario failed
+    (`errors(state)`, host mode)."""
     failed: jnp.ndarray
     fail_step: jnp.ndarray
     fail_cmd: PlantInputs
+    cmd_bad: jnp.ndarray
+
+
+def flag_commands(hl: Health, bad, step, xp=jnp) -> Health:
+    """Scenarios whose controller's commands were bad (`commands.first_bad`, or -1) stop
+    there, as a failure of the controller's, not the plant's."""
+    newly = (bad != 0) & ~hl.failed
+    return dataclasses.replace(hl, failed=hl.failed | newly, fail_step=xp.where(newly, step, hl.fail_step),
+                               cmd_bad=xp.where(newly, bad, hl.cmd_bad).astype(np.int32))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +144,7 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, sav
     no_ring = lambda s: dataclasses.replace(s, fb_ring=None)
     state = dataclasses.replace(_where_b(ok, no_ring(state), no_ring(state0)), fb_ring=ring)
     hl = Health(failed=~ok, fail_step=jnp.where(newly, state0.step, hl.fail_step),
-                fail_cmd=_where_b(newly, cmd, hl.fail_cmd))
+                fail_cmd=_where_b(newly, cmd, hl.fail_cmd), cmd_bad=hl.cmd_bad)
     new_bufs = []
     for buf, y, start in zip(bufs, ys, win_start):
         # step number of each sample minus the window's first step; outside: dropped
@@ -158,15 +174,20 @@ def _record_cycles(cyc, before, after, ok, t):
     return cyc.at[rows, slot, cols].set(vals, mode="drop")
 
 
-def _merge(template: PlantInputs, cmd, load_scale) -> PlantInputs:
-    """The controller's commands as a full frame: a PlantInputs, or a dict of PlantInputs
-    fields (the rest from the engine file's nominal frame); the load is the scenario's."""
-    if isinstance(cmd, dict):
-        unknown = set(cmd) - {f.name for f in dataclasses.fields(PlantInputs)}
-        if unknown:
-            raise ScenarioError(f"controller: unknown command fields {sorted(unknown)}")
-        cmd = dataclasses.replace(template, **cmd)
-    return dataclasses.replace(cmd, load_scale=load_scale, hold_speed=load_scale * 0.0)
+def _stepped(controller, ctrl, x, t):
+    """controller.step, held to its (state, commands) contract."""
+    out = controller.step(ctrl, x, t)
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ControllerError(f"controller: step must return (state, commands), got {type(out).__name__}")
+    return out
+
+
+def command_reason(columns, errors, code: int, row: int) -> str:
+    """The failure detail of a scenario its controller stopped (`Health.cmd_bad` code):
+    a command column that was not finite, or the controller's own message (-1)."""
+    if code < 0:
+        return f"the controller reported: {errors.get(row, 'an error')}"
+    return f"command {columns[code - 1]} is not finite"
 
 
 def _status(controller, ctrl) -> dict:
@@ -246,12 +267,22 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
     plant_carry = _primed(params, scen, carry[0])
     carry = (plant_carry, _ring_saved(plant_carry[0], n_ecs)) + tuple(carry[1:])
 
+    frame = CommandFrame.of(template)
+    nominal = frame.merge(template, template, load_scale)
+
     def ecs_period(carry, _):
         plant_carry, saved, ctrl, cmd = carry
         plant_carry, x, relief, t = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start,
                                             saved)
-        ctrl, new = controller.step(ctrl, x, t)
-        return (plant_carry, _ring_saved(plant_carry[0], n_ecs), ctrl, _merge(template, new, load_scale)), relief
+        ctrl, new = _stepped(controller, ctrl, x, t)
+        cmd = frame.merge(template, new, load_scale)
+        # a scenario whose commands are not finite stops there (an error of the controller's);
+        # the plant holds the nominal frame for it, so nothing non-finite enters the step
+        bad = first_bad(cmd)
+        state, hl, bufs, cyc = plant_carry
+        plant_carry = (state, flag_commands(hl, bad, state.step), bufs, cyc)
+        cmd = _where_b(bad != 0, nominal, cmd)
+        return (plant_carry, _ring_saved(plant_carry[0], n_ecs), ctrl, cmd), relief
 
     def record(carry, _):
         carry, relief = lax.scan(ecs_period, carry, None, length=per_record)
@@ -298,8 +329,10 @@ def _host_period(params, rows, carry, cmd_in, n_ecs, layout, packers, tile=None,
 
 def _host_rows(params, rows, carry, cmd_in, saved, n_ecs, layout, packers):
     scen, table, win_start = packers.rows.unpack(rows, jnp)
-    cmd = packers.cmd.unpack(cmd_in, jnp)          # the full frame, merged on the host
-    plant_carry = _primed(params, scen, packers.carry.unpack(carry, jnp))
+    # the full frame, merged by the host adapter, and its column of scenarios it stopped
+    cmd, bad = packers.cmd.unpack(cmd_in[:, :-1], jnp), cmd_in[:, -1].astype(jnp.int32)
+    state, hl, bufs, cyc = _primed(params, scen, packers.carry.unpack(carry, jnp))
+    plant_carry = (state, flag_commands(hl, bad, state.step), bufs, cyc)
     plant_carry, x, relief, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, saved)
     state, hl, _, _ = plant_carry
     out = {"x": x, "frame": jax.vmap(lambda s: plant_frame(params, s))(state), "relief_open": relief,
@@ -340,31 +373,118 @@ def _window_starts(windows, names, b, dt_s):
     return tuple(starts)
 
 
-def signal_names(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None) -> list[str]:
+def signal_names(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None,
+                 status: dict | None = None) -> list[str]:
     """The columns a run of `engine` records: timeseries signals (as `Results.timeseries`)
-    then the per-cycle ones (`Results.cycles`); found from shapes, nothing is run."""
+    then the per-cycle ones (`Results.cycles`); found from shapes, nothing is run.
+    `status`: {name: shape without the batch axis} of the controller's status (`Probe`);
+    None: traced from `controller` (a fusable one; default the reference ECS)."""
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     params = plant.make_params(spec, dt_s=dt_s)
-    controller = controller or ReferenceECS(spec, params, ecs_period_s)
+    if status is None:
+        controller = controller or ReferenceECS(spec, params, ecs_period_s)
+        status = {k: v.shape[1:] for k, v in
+                  jax.eval_shape(lambda: _status(controller, controller.init(spec, 1))).items()}
     state = jax.eval_shape(lambda: plant.init_state(params))
     frame = jax.eval_shape(lambda s: plant_frame(params, s), state)
-    status = jax.eval_shape(lambda: _status(controller, controller.init(spec, 1)))
     cmd = command_frame(plant.nominal_inputs(spec))
     shapes = {k: v.shape for k, v in frame.items()} | {k: np.shape(v) for k, v in cmd.items()}
-    shapes |= {(f"ecs_{k}" if k == "mode" else k): v.shape[1:] for k, v in status.items()}
+    shapes |= {(f"ecs_{k}" if k == "mode" else k): tuple(v) for k, v in status.items()}
     cycles = [c for k in ("pmax_bar", "pmax_deg", "imep_bar") for c in column_names(k, spec.n_cyl)]
     return timeseries_columns(shapes) + cycles
 
 
-def event_codes(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None) -> list[str]:
+def event_codes(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, controller=None,
+                alarm_names=None) -> list[str]:
     """The event codes a run can have: fault kinds (source scenario), `command` (rcs), the
-    controller's alarms and `mode` (ecs), relief valves (plant), `scenario_failed` (driver)."""
+    controller's alarms (`alarm_names`, default the controller's, the reference ECS's
+    without one) and `mode` (ecs), relief valves (plant), `scenario_failed` (driver)."""
     from .faults import FAULT_TYPES
-    spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
-    if controller is None:
-        controller = ReferenceECS(spec, plant.make_params(spec, dt_s=dt_s), ecs_period_s)
-    return ([t.__name__ for t in FAULT_TYPES] + ["command", "mode", *getattr(controller, "alarm_names", ())]
+    if alarm_names is None:
+        spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
+        if controller is None:
+            controller = ReferenceECS(spec, plant.make_params(spec, dt_s=dt_s), ecs_period_s)
+        alarm_names = getattr(controller, "alarm_names", ())
+    return ([t.__name__ for t in FAULT_TYPES] + ["command", "mode", *alarm_names]
             + [f"relief_valve_{r}_rail" for r in RAILS] + ["scenario_failed"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Probe:
+    """What a controller declared when it was tried once (`probe_controller`): its status
+    entries' shapes (without the batch axis) and its names."""
+    status: dict
+    alarm_names: tuple
+    mode_names: dict
+    fuel_mode_names: dict
+
+    def names(self) -> dict:
+        """For a manifest: what `judge` later checks requirements against."""
+        return {"status": {k: list(v) for k, v in self.status.items()}, "alarm_names": list(self.alarm_names),
+                "mode_names": {str(k): v for k, v in self.mode_names.items()},
+                "fuel_mode_names": {str(k): v for k, v in self.fuel_mode_names.items()}}
+
+
+def example_sensors(spec: EngineSpec, params, b: int = 2) -> dict:
+    """A sensors dict as a controller gets it (NumPy, b rows): an engine at rest, every
+    sensor valid, no remote command yet, the bus up and every control module alive."""
+    batch = make_batch(spec, params, [Scenario(name="probe", duration_s=1.0)])
+    table = {"t_s": batch.commands.t_s, **batch.commands.values, "soi_offsets_deg": batch.commands.soi_offsets_deg,
+             "bus_loss": batch.bus_loss}
+    table = jax.tree.map(lambda a: np.asarray(a, params.dt_s.dtype), table)
+    x = jax.eval_shape(jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, 0.0)),
+                       batch.state, batch.scen, table)
+    out = {k: np.zeros((b, *v.shape[1:]), v.dtype) for k, v in x.items()}
+    out["valid"][:] = 1
+    for k in out:
+        if k.startswith("rcs_"):
+            out[k][:] = np.nan
+    out["bus_ok"][:] = 1
+    out["ccm_alive"][:] = True
+    return out
+
+
+def probe_controller(controller, spec: EngineSpec, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
+                     dtype: str = "float32", mode: str = "host") -> Probe:
+    """Try a controller once, on a batch of two engines at rest, before a run: its protocol,
+    its first commands' names, shapes and kinds (ControllerError, one line), and what its
+    status declares. A fusable controller in fused mode is traced, not run; any other is
+    called (init, step, status, close)."""
+    check_protocol(controller)
+    params = plant.make_params(spec, dt_s=dt_s, dtype=dtype)
+    x = example_sensors(spec, params)
+    tpl = jax.tree.map(np.asarray, plant.stack([plant.nominal_inputs(spec, fcv_pct=0.0, dtype=dtype)] * 2))
+    frame, load = CommandFrame.of(tpl), np.ones((2,), np.dtype(dtype))
+
+    def once(x):
+        state = controller.init(spec, 2)
+        state, new = _stepped(controller, state, x, ecs_period_s)
+        frame.merge(jax.tree.map(jnp.asarray, tpl) if traced else tpl, new, load, xp=jnp if traced else np)
+        return _status(controller, state), state
+
+    traced = is_fusable(controller) or mode == "fused"
+    if traced:
+        try:
+            status, _ = jax.eval_shape(once, jax.tree.map(jnp.asarray, x))
+        except _TRACER_ERRORS as e:
+            raise _not_pure(controller, e) from None
+    else:
+        status, state = once(x)
+        _close(controller, state)
+    shapes = {k: tuple(np.shape(v))[1:] for k, v in status.items()}
+    return Probe(status=shapes, alarm_names=tuple(getattr(controller, "alarm_names", ())),
+                 mode_names=dict(getattr(controller, "mode_names", {})),
+                 fuel_mode_names=dict(getattr(controller, "fuel_mode_names", {})))
+
+
+_TRACER_ERRORS = (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError,
+                  jax.errors.TracerBoolConversionError, jax.errors.TracerIntegerConversionError)
+
+
+def _not_pure(controller, e) -> ControllerError:
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return ControllerError(f"controller: {type(controller).__name__}.step is not pure JAX, so it cannot be fused "
+                           f"into the plant scan ({type(e).__name__}: {first[:160]}); run it in host mode")
 
 
 def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_period_s: float = 0.01,
@@ -391,6 +511,8 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
     if mode not in MODES:
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if _dtype_name(dtype) not in DTYPES:
+        raise ScenarioError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
     n_ecs = round(ecs_period_s / dt_s)
     if n_ecs < 1 or not math.isclose(n_ecs * dt_s, ecs_period_s, rel_tol=1e-9):
         raise ScenarioError(f"ecs_period_s: must be a whole number of plant steps ({dt_s} s), got {ecs_period_s}")
@@ -413,6 +535,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
             raise ScenarioError(f"windows: expected es.Window, got {type(w).__name__}")
         w.check(batch.names, float(batch.duration_s.max()))
     controller = controller or ReferenceECS(spec, params, ecs_period_s)
+    check_protocol(controller)
     rec_dt = per_record * n_ecs * dt_s
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))
@@ -454,6 +577,13 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
                         "dtype": str(params.dt_s.dtype), "devices": len(devs), "device_kind": devs[0].device_kind,
                         "wall_s": wall_s, "controller": type(controller).__name__, "max_batch": max_batch,
                         "tile_rows": tile or per_dev})
+
+
+def _dtype_name(dtype) -> str | None:
+    try:
+        return np.dtype(dtype).name
+    except TypeError:
+        return None
 
 
 def _tiling(per_dev, devs, tile_rows):
@@ -521,7 +651,8 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
     one_state = jax.tree.map(lambda x: x[0], batch.state)
     width = lambda sig: sum(int(np.prod(np.shape(resolved_frame(params, one_state)[k]))) for k in sig)
     bufs = tuple(np.full((b, n, width(sig)), np.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
-    hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs)
+    hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs,
+                cmd_bad=np.zeros((b,), np.int32))
     # cycles a chunk can complete: up to 1.5x rated speed, with margin
     n_slots = int(math.ceil(n_chunk * rec_dt * 1.5 * spec.engine.rated_speed_rpm / 60.0)) + 4
     cyc = np.full((b, n_slots, spec.n_cyl, 4), np.nan, fdt)
@@ -544,7 +675,7 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
             (scen, table, template_b, load, win_start, plant_carry, ctrl, inputs), sharding)
         # the engine's parameters committed to every device once, not copied there per call
         params = shard(params, replicated(devs))
-        carry, pending = (plant_carry, ctrl, inputs), None
+        carry, pending, errors = (plant_carry, ctrl, inputs), None, {}
 
         def collect(first, rec, ring, counts):
             take(first, jax.tree.map(np.asarray, rec))
@@ -554,77 +685,72 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
         # the next chunk is dispatched before this one's records are read, so the host
         # copies and tables them while the devices run (dispatch is asynchronous)
         while done < n_total:
-            carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
-                                      controller=controller, n_records=n_chunk, per_record=per_record,
-                                      n_ecs=n_ecs, layout=layout, tile=tile, mesh=mesh)
+            try:
+                carry, rec = _fused_chunk(params, scen, table, template_b, load, win_start, carry,
+                                          controller=controller, n_records=n_chunk, per_record=per_record,
+                                          n_ecs=n_ecs, layout=layout, tile=tile, mesh=mesh)
+            except _TRACER_ERRORS as e:        # traced at the first call: the controller is not JAX
+                raise _not_pure(controller, e) from None
             if pending:
                 collect(*pending)
             pending = (done, rec, carry[0][3], carry[0][0].cycle.cycles)
             done += n_chunk
         collect(*pending)
-        plant_carry = carry[0]
+        plant_carry, ctrl = carry[0], carry[1]
     else:
-        plant_carry = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,
-                                 plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles, take,
-                                 tile, devs)
+        plant_carry, adapter = _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start,
+                                          plant_carry, n_total, per_record, n_ecs, layout, bar, n_chunk, cycles,
+                                          take, tile, devs)
+        errors = adapter.errors
     state, hl, bufs, _ = plant_carry
-    failures = _failures(params, batch, state, hl, n_real, n_ecs)
+    _close(controller, ctrl)
+    reason = partial(command_reason, CommandFrame.of(template_b).column_names(), errors)
+    failures = _failures(params, batch, state, hl, n_real, n_ecs, reason)
     return cycles.rows(), failures, [np.asarray(buf)[:n_real] for buf in bufs]
 
 
 def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
                per_record, n_ecs, layout, bar, n_chunk, cycles, take, tile, devs):
-    """Host mode: per ECS period one compiled dispatch, then `controller.step` in Python
-    (or its `step_packed`, on the dispatch's packed result). The arrays come in and the
-    plant carry goes out on the host (NumPy)."""
+    """Host mode: per ECS period one compiled dispatch, then the controller through the
+    host adapter (one array each way). The arrays come in and the plant carry goes out on
+    the host (NumPy). Returns the plant carry and the adapter (its controller errors)."""
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
-    cmd = _merge(template_np, template_np, load_np)
-    cmd_packer = Packer.of(cmd)
+    fdt = np.dtype(params.dt_s.dtype)
+    cmd = CommandFrame.of(template_np).merge(template_np, template_np, load_np, xp=np)
     shape_x, frame_like = _period_outputs.eval_shape(params, scen, table, plant_carry, cmd, win_start,
                                                      n_ecs=n_ecs, layout=layout)
     b = load_np.shape[0]
     out_like = {"x": shape_x, "frame": frame_like,
                 "relief_open": jax.ShapeDtypeStruct((b, 2), bool), "failed": jax.ShapeDtypeStruct((b,), bool)}
     out_packer = Packer.of(out_like)
+    adapter = HostAdapter(controller, template_np, load_np, Packer.of(shape_x), fdt)
     host = lambda tree: jax.tree.map(np.asarray, tree)
     param_b, rows_b, carry_b = (Bundle.of(params, batched=False), Bundle.of((scen, table, win_start)),
                                 Bundle.of(plant_carry))
-    packers = HostPacking(cmd_packer, out_packer, param_b, rows_b, carry_b)
+    packers = HostPacking(adapter.commands, out_packer, param_b, rows_b, carry_b)
     sharding, mesh = _placement(devs)
     params_p = shard(param_b.pack(host(params)), replicated(devs))
     rows_p, carry_p = shard((rows_b.pack(host((scen, table, win_start))), carry_b.pack(host(plant_carry))),
                             sharding)
-    fdt = np.dtype(params.dt_s.dtype)
     dt = float(params.dt_s)
-    # a controller with `step_packed` reads the sensors' columns of the dispatch's result and
-    # returns the packed frame, whose load columns are the scenarios' (as `_merge` sets them)
-    packed = getattr(controller, "step_packed", None)
-    io = PackedIO(Packer.of(shape_x), cmd_packer)
     x_cols, relief_cols = out_packer.columns("x"), out_packer.columns("relief_open")
-    load_col, hold_col = cmd_packer.column("load_scale"), cmd_packer.column("hold_speed")
     samples, relief_acc, done = [], np.zeros((b, 2), bool), 0
-    cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
+    cmd_in = adapter.initial
     for k in range(n_total * per_record):
         carry_p, out = _host_period(params_p, rows_p, carry_p, cmd_in, n_ecs=n_ecs, layout=layout, packers=packers,
                                     tile=tile, mesh=mesh)
         out_np = np.asarray(out)
         t = (k + 1) * n_ecs * dt
-        if packed is not None:
-            ctrl, new = packed(ctrl, out_np[:, x_cols], t, io)
-            cmd_in = np.array(new, dtype=fdt)
-            cmd_in[:, load_col], cmd_in[:, hold_col] = load_np, 0.0
-        else:
-            ctrl, new = controller.step(ctrl, out_packer.unpack(out_np, np)["x"], t)
-            cmd = _merge(template_np, jax.tree.map(np.asarray, new) if not isinstance(new, dict)
-                         else {f: np.asarray(v) for f, v in new.items()}, load_np)
-            cmd_in = cmd_packer.pack(cmd, np, dtype=fdt)
+        ctrl, cmd_in = adapter.step(ctrl, out_np[:, x_cols], t)
         # the rest of the result only on record periods (unpacking its 26 leaves: 0.1 ms)
         relief_acc |= out_np[:, relief_cols] != 0.0
         if (k + 1) % per_record == 0:
             out = out_packer.unpack(out_np, np)
             status = jax.tree.map(np.asarray, _status(controller, ctrl))
-            samples.append(_sample(out["frame"], cmd_packer.unpack(cmd_in, np), status, relief_acc, out["failed"]))
+            # a scenario the controller just stopped is recorded as failed from here, as in fused mode
+            failed = out["failed"] | (cmd_in[:, -1] != 0.0)
+            samples.append(_sample(out["frame"], adapter.unpack(cmd_in), status, relief_acc, failed))
             relief_acc = np.zeros((b, 2), bool)
             bar(done + len(samples))
             if len(samples) == n_chunk or done + len(samples) == n_total:
@@ -634,7 +760,7 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
                 cycles.take(plant_carry[3], plant_carry[0].cycle.cycles)
                 done += len(samples)
                 samples = []
-    return plant_carry
+    return plant_carry, adapter
 
 
 class CycleCollector:
@@ -700,11 +826,24 @@ class CycleCollector:
         return out
 
 
-def _failures(params, batch, state, hl, n_real, n_ecs) -> dict:
-    """name -> Failure for the scenarios that were stopped, with the replayed step and stage."""
+def _close(controller, ctrl):
+    """The controller's optional `close(state)`, once its run is over (an FMU's instances)."""
+    close = getattr(controller, "close", None)
+    if callable(close):
+        close(ctrl)
+
+
+def _failures(params, batch, state, hl, n_real, n_ecs, reason) -> dict:
+    """name -> Failure for the scenarios that were stopped: those the controller stopped
+    (an error, `reason(code, row)`), the others with the replayed step and stage."""
     failed = np.asarray(hl.failed)[:n_real]
+    bad = np.asarray(hl.cmd_bad)[:n_real]
     out = {}
-    for i in np.flatnonzero(failed):
+    dt = float(params.dt_s)
+    for i in np.flatnonzero(failed & (bad != 0)):
+        out[batch.names[i]] = Failure(t_s=int(np.asarray(hl.fail_step)[i]) * dt, stage="controller",
+                                      detail=reason(int(bad[i]), int(i)), status="error")
+    for i in np.flatnonzero(failed & (bad == 0)):
         one = lambda tree: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[i]), tree)
         step, stage, detail = diagnose(params, one(batch.scen), one(state), one(hl.fail_cmd), n_ecs)
         fail_step = step if step is not None else int(np.asarray(hl.fail_step)[i]) + n_ecs

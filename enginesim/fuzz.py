@@ -23,9 +23,10 @@ import pandas as pd
 import tomli_w
 
 from .campaign import Campaign, CampaignError, Entry, _plain, scenario_to_table
+from .controllers import ControllerSpec
 from .ecs.reference import ECSSettings
 from .requirements import Requirement, judge
-from .runner import controller
+from .runner import load_under_test
 from .scenario import Scenario
 from .testing.space import FaultSpace
 
@@ -60,6 +61,8 @@ class FuzzReport:
     engine: str | None = None
     settings: object = field(default=None, repr=False)
     ecs: ECSSettings = ECSSettings()
+    controller: ControllerSpec | None = None     # what ran, for the replay file
+    mode: str = "fused"
 
     def summary(self) -> str:
         lines = [f"fuzz {self.campaign}: {self.simulations} simulations of {self.budget} in {self.wall_s:.1f} s, "
@@ -79,10 +82,14 @@ class FuzzReport:
         """A campaign file with the shrunk scenario and the violated requirement alone."""
         s = self.settings
         doc = {"campaign": {"name": f"replay_{self.requirement.name}", "engine": self.engine, "dt_s": s.dt_s,
-                            "ecs_period_s": s.ecs_period_s, "record_hz": s.record_hz, "mode": s.mode,
+                            "ecs_period_s": s.ecs_period_s, "record_hz": s.record_hz, "mode": self.mode,
                             "dtype": s.dtype, "description": f"found by enginesim fuzz {self.campaign}: "
                             f"{self.requirement.name} margin {self.margin:.6g} {self.requirement.unit()}"}}
-        if self.ecs != ECSSettings():
+        if self.controller is not None and self.controller.kind != "reference":
+            doc["controller"] = self.controller.table()
+        elif self.controller is not None and self.controller.settings_dict:
+            doc["ecs"] = self.controller.settings_dict
+        elif self.ecs != ECSSettings():
             doc["ecs"] = _plain(self.ecs)
         doc["scenario"] = [scenario_to_table(self.shrunk)]
         req = dataclasses.replace(self.requirement, scenarios=(self.shrunk.name,), tags=())
@@ -104,7 +111,7 @@ class Falsifier:
     """The search over one campaign; `fuzz()` runs it."""
 
     def __init__(self, campaign: Campaign, *, batch: int = 32, seed: int = 0, max_faults: int = 3,
-                 kinds=None, t_min_s: float = 1.0):
+                 kinds=None, t_min_s: float = 1.0, controller=None, controller_settings=()):
         self.campaign, self.batch = campaign, batch
         self.rng = np.random.default_rng(seed)
         self.bases = [e for e in campaign.entries
@@ -112,6 +119,8 @@ class Falsifier:
         if not self.bases:
             raise CampaignError(f"{campaign.source}: no scenario is selected by a requirement: nothing to falsify")
         self.specs = campaign.engines()
+        # the ECS under test, loaded and tried once (every problem is one line, before any search)
+        self.under = load_under_test(campaign, self.specs, controller=controller, settings=controller_settings)
         self.spaces = {}
         for e in self.bases:
             key = (e.engine, e.scenario.duration_s)
@@ -174,8 +183,8 @@ class Falsifier:
             for k in range(0, len(group), self.batch):
                 part = group[k:k + self.batch]
                 res = simulate(spec, [c.scenario for c in part], dt_s=s.dt_s, ecs_period_s=s.ecs_period_s,
-                               record_hz=s.record_hz, mode=s.mode, dtype=s.dtype, shape=self.shape,
-                               controller=controller(self.campaign, spec))
+                               record_hz=s.record_hz, mode=self.under.mode, dtype=s.dtype, shape=self.shape,
+                               controller=self.under.controllers[engine])
                 tables = {n: res._table(n) for n in ("scenarios", "timeseries", "cycles", "events")}
                 rows += self._judge(part, tables)
         return pd.DataFrame(rows)
@@ -204,11 +213,13 @@ class Falsifier:
 
 
 def fuzz(campaign: Campaign, budget: int, *, batch: int | None = None, seed: int | None = None,
-         max_faults: int | None = None, kinds=None, shrink_rounds: int = 12, progress=None) -> FuzzReport:
+         max_faults: int | None = None, kinds=None, shrink_rounds: int = 12, progress=None, controller=None,
+         controller_settings=()) -> FuzzReport:
     """Search until a requirement fails or `budget` simulations are spent; shrink the
     first violation. batch, seed, max_faults, kinds: None takes the campaign's [fuzz]
-    table (kinds: all the engine has). `progress(done, budget, best_objective)` after
-    every batch."""
+    table (kinds: all the engine has). `controller`, `controller_settings`: the ECS
+    under test over the campaign's (as `run_campaign`). `progress(done, budget,
+    best_objective)` after every batch."""
     f = campaign.fuzz
     batch = f.batch if batch is None else batch
     seed = f.seed if seed is None else seed
@@ -218,7 +229,8 @@ def fuzz(campaign: Campaign, budget: int, *, batch: int | None = None, seed: int
         raise ValueError(f"budget: expected a positive number of simulations, got {budget!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ValueError(f"batch: expected a positive integer, got {batch!r}")
-    fz = Falsifier(campaign, batch=min(batch, budget), seed=seed, max_faults=max_faults, kinds=kinds)
+    fz = Falsifier(campaign, batch=min(batch, budget), seed=seed, max_faults=max_faults, kinds=kinds,
+                   controller=controller, controller_settings=controller_settings)
     t0 = time.perf_counter()
     seen, first = [], None
     while sum(len(h) for h in seen) < budget and first is None:
@@ -244,7 +256,8 @@ def fuzz(campaign: Campaign, budget: int, *, batch: int | None = None, seed: int
     report = FuzzReport(campaign=campaign.name, budget=budget, falsified=first is not None,
                         simulations=len(history), first_falsified=first, wall_s=wall,
                         worst=_worst(history), history=history.drop(columns=["candidate", "margins"]),
-                        errors=int(history.error.sum()), settings=campaign.settings, ecs=campaign.ecs)
+                        errors=int(history.error.sum()), settings=campaign.settings, ecs=campaign.ecs,
+                        controller=fz.under.spec, mode=fz.under.mode)
     if first is not None:
         hit = history[history.objective < 0].sort_values(["faults", "objective"], kind="stable").iloc[0]
         req = next(r for r in campaign.requirements if r.name == hit.requirement)

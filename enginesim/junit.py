@@ -16,9 +16,12 @@ from .requirements import FAILING
 from .results import _write_atomic
 
 
-def replay_command(campaign_file: str, scenario: str) -> str:
-    return (f"enginesim run {shlex.quote(campaign_file)} --only {shlex.quote(scenario)} "
-            f"--out {shlex.quote('replay-' + scenario)}")
+def replay_command(campaign_file: str, scenario: str, controller_args=()) -> str:
+    """The command that replays one scenario alone, with the run's controller options (from
+    any working directory: the campaign file's path is absolute)."""
+    args = ["enginesim", "run", str(Path(campaign_file).resolve()), "--only", scenario, "--out",
+            f"replay-{scenario}", *controller_args]
+    return shlex.join(args)
 
 
 def _fmt(x) -> str:
@@ -49,7 +52,7 @@ def write_junit(path, campaign, scenarios, verdicts, manifest) -> Path:
         props = ET.SubElement(suite, "properties")
         for name, value in (("seed", row.seed), ("scenario_hash", getattr(row, "scenario_hash", "")),
                             ("engine", getattr(row, "engine", "")), ("status", row.status),
-                            ("faults", getattr(row, "faults", "")), ("replay", replay_command(src, row.scenario))):
+                            ("faults", getattr(row, "faults", "")), ("replay", replay_command(src, row.scenario, manifest.get("controller_args", ())))):
             ET.SubElement(props, "property", name=name, value=str(value))
         for r in v.itertuples(index=False):
             case = ET.SubElement(suite, "testcase", name=r.requirement, classname=f"{campaign.name}.{row.scenario}",

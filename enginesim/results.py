@@ -28,10 +28,13 @@ SCENARIOS_PER_FILE = 64
 
 @dataclasses.dataclass(frozen=True)
 class Failure:
-    """A scenario stopped because its state went non-finite or unphysical."""
+    """A scenario stopped: its state went non-finite or unphysical (status "failed", the
+    pipeline stage named), or its controller stopped it (status "error", stage
+    "controller": a command that was not finite, or the controller's own report)."""
     t_s: float
     stage: str
     detail: str
+    status: str = "failed"
 
 
 class _Tables:
@@ -62,8 +65,10 @@ class _Tables:
 
     @property
     def failed(self) -> list[str]:
+        """The scenarios that were stopped: the plant went wrong (status failed) or the
+        controller stopped them (status error)."""
         s = self.scenarios()
-        return list(s.scenario[s.status == "failed"])
+        return list(s.scenario[s.status != "ok"])
 
     def write(self, path) -> Path:
         """Write the results directory; returns its path."""
@@ -278,7 +283,7 @@ class Results(_Tables):
             "crank_deg": [x.initial.crank_deg for x in s], "speed_rpm": [x.initial.speed_rpm for x in s],
             "seed": [x.seed for x in s], "n_faults": [len(x.faults) for x in s],
             "tags": [",".join(x.tags) for x in s],
-            "status": ["failed" if x else "ok" for x in f],
+            "status": [x.status if x else "ok" for x in f],
             "failed_t_s": [x.t_s if x else math.nan for x in f],
             "failed_stage": [x.stage if x else "" for x in f], "failed_detail": [x.detail if x else "" for x in f]})
 

@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import controllers as ctl
 from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campaign
 from .catalog import load_engine
-from .ecs.reference import ECSSettings, ReferenceECS
-from .plant import make_params
+from .ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
 from .results import _git_revision, _versions, _write_atomic, _write_parquet
 from .scenario import BatchShape
@@ -132,18 +132,61 @@ class _Progress:
             self.bar.close()
 
 
+@dataclass(frozen=True)
+class UnderTest:
+    """The ECS under test of a run, loaded: its spec, one controller per engine, the mode it
+    runs in, its identity for the manifest and what it declared (`driver.Probe.names`)."""
+    spec: ctl.ControllerSpec
+    controllers: dict
+    mode: str
+    identity: dict
+    names: dict
+    overridden: bool = False
+
+
+def load_under_test(campaign: Campaign, specs: dict, *, mode=None, controller=None, settings=()) -> UnderTest:
+    """Build the campaign's controller (or the command line's: `controller`, `settings`
+    pairs) for every engine, resolve the mode (auto: fused for a fusable controller, host
+    for any other), try it once and check the requirements' names against what it
+    declares. Every problem is one line (ControllerError, RunError, CampaignError)."""
+    from .driver import event_codes, probe_controller, signal_names
+    from .requirements import DERIVED_CYCLE_SIGNALS
+    s = campaign.settings
+    cs = campaign.controller.overridden(controller, settings)
+    built = {k: ctl.build(cs, spec, dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, dtype=s.dtype)
+             for k, spec in specs.items()}
+    fusable = all(is_fusable(c) for c in built.values())
+    mode = mode or s.mode
+    if mode == "auto":
+        mode = "fused" if fusable else "host"
+    if mode == "fused" and not fusable:
+        raise RunError(f"{campaign.source}: mode fused: {cs.describe()} is not declared pure JAX (fusable = True); "
+                       f"run it in host mode, or leave the mode at auto")
+    signals, events, names = set(DERIVED_CYCLE_SIGNALS), set(), {}
+    for k, spec in specs.items():
+        probe = probe_controller(built[k], spec, dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, dtype=s.dtype, mode=mode)
+        signals |= set(signal_names(spec, dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, status=probe.status))
+        events |= set(event_codes(spec, alarm_names=probe.alarm_names))
+        names = probe.names()
+    campaign.check_names(signals, events)
+    first = next(iter(built.values())) if built else None
+    return UnderTest(spec=cs, controllers=built, mode=mode, identity=ctl.identity(cs, first), names=names,
+                     overridden=cs != campaign.controller)
+
+
 def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=False, mode=None, devices=None,
-                 only=(), batch=DEFAULT_BATCH, progress=False, on_batch=None, client=None) -> Outcome:
-    """Run (the selected part of) a campaign into `out`. `on_batch(key)` is called after
-    each batch is written (tests use it to interrupt a run). `client`: a Dask distributed
-    Client; each batch then runs as a task on its workers, which write into `out` (a
-    path every worker can reach), and this process writes the tables, verdicts, JUnit
-    and manifest once every batch is in. Same results as a run on one machine."""
+                 only=(), batch=DEFAULT_BATCH, progress=False, on_batch=None, client=None, controller=None,
+                 controller_settings=()) -> Outcome:
+    """Run (the selected part of) a campaign into `out`. `controller`, `controller_settings`:
+    the command line's --controller ENTRY (or FMU path) and --controller-setting pairs,
+    over the campaign's `[controller]`. `on_batch(key)` is called after each batch is
+    written (tests use it to interrupt a run). `client`: a Dask distributed Client; each
+    batch then runs as a task on its workers, which build the controller themselves and
+    write into `out` (a path every worker can reach), and this process writes the tables,
+    verdicts, JUnit and manifest once every batch is in. Same results as one machine's."""
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     out = Path(out)
-    settings = campaign.settings
-    mode = mode or settings.mode
     entries = shard_entries(campaign.entries, shard)
     if only:
         entries = [e for e in entries if any(fnmatch.fnmatchcase(e.scenario.name, p) for p in only)]
@@ -152,8 +195,10 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
     if not isinstance(batch, int) or batch < 1:
         raise RunError(f"--batch: expected a positive integer, got {batch!r}")
     specs = {k: load_engine(k) for k in dict.fromkeys(e.engine for e in entries)}
+    under = load_under_test(campaign, specs, mode=mode, controller=controller, settings=controller_settings)
     run_info = {"campaign": campaign.name, "campaign_hash": campaign.digest, "shard": list(shard) if shard else None,
-                "only": list(only), "mode": mode}
+                "only": list(only), "mode": under.mode, "controller": under.identity,
+                "controller_args": under.spec.cli_args() if under.overridden else []}
     _prepare(out, run_info, resume, campaign)
     done = _done_batches(out)
     finished = {n for d in done.values() for n in d["scenarios"]}
@@ -168,18 +213,19 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
     started = datetime.now(timezone.utc).isoformat()
     try:
         if client is not None:
-            _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices, bar, on_batch)
+            _run_on_cluster(client, campaign, out, groups, specs, shapes, under, devices, bar, on_batch)
         else:
             for group in groups:
                 key = _batch_key(campaign, group, specs)
-                _run_batch(campaign, out, key, group, specs[group[0].engine], shapes[group[0].engine], mode,
-                           devices, bar.batch(sum(e.scenario.duration_s for e in group)))
+                engine = group[0].engine
+                _run_batch(campaign, out, key, group, specs[engine], shapes[engine], under.mode, devices,
+                           bar.batch(sum(e.scenario.duration_s for e in group)), under.controllers[engine])
                 bar.finished(len(group), sum(e.scenario.duration_s for e in group))
                 if on_batch is not None:
                     on_batch(key)
     finally:
         bar.close()
-    return finalize(out, campaign, entries, run_info | {"started": started})
+    return finalize(out, campaign, entries, run_info | {"started": started, "controller_names": under.names})
 
 
 def _prepare(out: Path, run_info, resume, campaign):
@@ -190,10 +236,13 @@ def _prepare(out: Path, run_info, resume, campaign):
         if not marker.is_file():
             raise RunError(f"{out}: nothing to resume (no run.json); run without --resume")
         old = json.loads(marker.read_text())
-        for k in ("campaign_hash", "shard", "only"):
+        for k in ("campaign_hash", "shard", "only", "mode"):
             if old.get(k) != run_info[k]:
                 raise RunError(f"{out}: --resume: {k} differs from the interrupted run's "
                                f"({old.get(k)!r} there, {run_info[k]!r} now)")
+        if not ctl.same_controller(old.get("controller"), run_info["controller"]):
+            raise RunError(f"{out}: --resume: the controller differs from the interrupted run's "
+                           f"({'; '.join(ctl.differences(old.get('controller'), run_info['controller']))})")
     elif out.exists() and any(out.iterdir()):
         raise RunError(f"{out}: not empty; pass --resume to finish an interrupted run, or choose a new directory")
     (out / "timeseries").mkdir(parents=True, exist_ok=True)
@@ -217,14 +266,6 @@ def _done_batches(out: Path) -> dict:
     return done
 
 
-def controller(campaign: Campaign, spec):
-    """The reference ECS with the campaign's [ecs] settings (None: the defaults)."""
-    if campaign.ecs == ECSSettings():
-        return None
-    s = campaign.settings
-    return ReferenceECS(spec, make_params(spec, dt_s=s.dt_s, dtype=s.dtype), s.ecs_period_s, settings=campaign.ecs)
-
-
 def _clear_parts(out: Path, key: str) -> None:
     """A batch run again (resumed, or re-run on another worker after one died) replaces its
     timeseries parts: they are named after the batch's content, so none is left twice."""
@@ -232,12 +273,12 @@ def _clear_parts(out: Path, key: str) -> None:
         part.unlink(missing_ok=True)
 
 
-def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
+def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress, controller):
     from .driver import simulate
     s = campaign.settings
     scenarios = [e.scenario for e in group]
     kw = dict(dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, record_hz=s.record_hz, mode=mode, devices=devices,
-              dtype=s.dtype, shape=shape, controller=controller(campaign, spec))
+              dtype=s.dtype, shape=shape, controller=controller)
     d = out / "batches" / key
     d.mkdir(parents=True, exist_ok=True)
     _clear_parts(out, key)
@@ -246,6 +287,12 @@ def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress):
         res = simulate(spec, scenarios, out=out, out_part=f"part-{key}", progress=progress, **kw)
         tables = {name: res._table(name) for name in TABLES}
         errors = {}
+    except ControllerCrash as e:   # the controller's process died: the whole batch is its error
+        _clear_parts(out, key)
+        detail = str(e)
+        tables = {"scenarios": pd.DataFrame([_error_row(sc, detail, "controller") for sc in scenarios]),
+                  **{n: pd.DataFrame() for n in TABLES if n != "scenarios"}}
+        errors = {sc.name: detail for sc in scenarios}
     except Exception:   # a crash is reported per scenario; one at a time finds the culprits
         tables, errors = _one_by_one(spec, scenarios, out, key, kw)
     wall = time.perf_counter() - t0
@@ -291,17 +338,22 @@ def _one_by_one(spec, scenarios, out, key, kw):
 
 # ------------------------------------------------------------------------------ on a cluster
 
-def _cluster_task(campaign, out, key, group, spec, shape, mode, devices) -> str:
-    """One shard (a compiled batch) on a Dask worker: simulate on the worker's local
-    devices and write its outputs straight into the shared results directory. The jitted
-    programs stay in the worker process, so later shards of the same shape reuse them."""
+def _cluster_task(campaign, out, key, group, spec, shape, mode, devices, cs) -> str:
+    """One shard (a compiled batch) on a Dask worker: build the controller from its spec
+    (an entry's package must be installed on the workers, and a module beside the
+    campaign file or an FMU lie on the shared path), simulate on the worker's local
+    devices and write the outputs straight into the shared results directory. The
+    controller and the jitted programs stay in the worker process, so later shards of the
+    same shape reuse them."""
     from .devices import enable_compilation_cache
     enable_compilation_cache()
-    _run_batch(campaign, Path(out), key, group, spec, shape, mode, devices, None)
+    s = campaign.settings
+    controller = ctl.build(cs, spec, dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, dtype=s.dtype)
+    _run_batch(campaign, Path(out), key, group, spec, shape, mode, devices, None, controller)
     return key
 
 
-def _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices, bar, on_batch):
+def _run_on_cluster(client, campaign, out, groups, specs, shapes, under, devices, bar, on_batch):
     """Every batch as a Dask task keyed by its content hash. A worker that dies has its
     tasks re-run elsewhere by the scheduler; a batch whose task fails (an exception, or
     workers killed more often than the scheduler allows) is written as errors for its
@@ -311,8 +363,8 @@ def _run_on_cluster(client, campaign, out, groups, specs, shapes, mode, devices,
     for group in groups:
         key = _batch_key(campaign, group, specs)
         spec = specs[group[0].engine]
-        f = client.submit(_cluster_task, campaign, str(out), key, group, spec, shapes[group[0].engine], mode,
-                          devices, key=f"enginesim-batch-{key}", pure=False)
+        f = client.submit(_cluster_task, campaign, str(out), key, group, spec, shapes[group[0].engine], under.mode,
+                          devices, under.spec, key=f"enginesim-batch-{key}", pure=False)
         futures[f] = (key, group, spec)
     for f in as_completed(list(futures)):
         key, group, spec = futures[f]
@@ -400,8 +452,16 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None) -> Outcom
     scenarios = pd.read_parquet(out / "scenarios.parquet")
     ts = _read_timeseries(out / "timeseries", list(scenarios.scenario)) if any((out / "timeseries").glob("*.parquet")) \
         else pd.DataFrame(columns=["scenario", "t_s"])
-    verdicts = judge(campaign.requirements, scenarios, ts, pd.read_parquet(out / "cycles.parquet"),
-                     pd.read_parquet(out / "events.parquet"))
+    cycles = pd.read_parquet(out / "cycles.parquet")
+    if campaign.unchecked:
+        # requirements for a controller loaded at run time: against what was stored
+        from .driver import event_codes
+        from .requirements import DERIVED_CYCLE_SIGNALS
+        names = manifest.get("controller_names") or {}
+        signals = set(ts.columns) | set(cycles.columns) | set(DERIVED_CYCLE_SIGNALS)
+        events = set(event_codes(None, alarm_names=tuple(names.get("alarm_names", ()))))
+        campaign.check_names(signals - {"scenario", "t_s", "cycle"}, events)
+    verdicts = judge(campaign.requirements, scenarios, ts, cycles, pd.read_parquet(out / "events.parquet"))
     _write_parquet(verdicts, out / "verdicts.parquet")
     write_junit(out / "junit.xml", campaign, scenarios, verdicts, manifest)
     code = exit_code(scenarios, verdicts)
@@ -433,6 +493,12 @@ def merge(out, shards) -> Outcome:
     hashes = {m["campaign_hash"] for m in manifests}
     if len(hashes) != 1:
         raise RunError(f"merge: the shards come from different campaign files ({len(hashes)} hashes)")
+    for d, m in zip(shards[1:], manifests[1:]):
+        if not ctl.same_controller(manifests[0].get("controller"), m.get("controller")):
+            raise RunError(f"merge: {d} ran another controller than {shards[0]} "
+                           f"({'; '.join(ctl.differences(manifests[0].get('controller'), m.get('controller')))})")
+        if m.get("mode") != manifests[0].get("mode"):
+            raise RunError(f"merge: {d} ran in {m.get('mode')} mode, {shards[0]} in {manifests[0].get('mode')} mode")
     shard_ids = [tuple(m["shard"]) if m.get("shard") else None for m in manifests]
     if None in shard_ids or len(set(shard_ids)) != len(shard_ids) or {n for _, n in shard_ids} != {shard_ids[0][1]}:
         raise RunError(f"merge: expected distinct shards K/N of one N, got {shard_ids}")
@@ -454,7 +520,9 @@ def merge(out, shards) -> Outcome:
             shutil.copy2(p, out / "timeseries" / p.name)
     shutil.copy2(src, out / "campaign.toml")
     info = {"campaign": campaign.name, "campaign_hash": campaign.digest, "shard": None, "only": [],
-            "mode": manifests[0].get("mode"), "merged_from": [str(s) for s in shards],
+            "mode": manifests[0].get("mode"), "controller": manifests[0].get("controller"),
+            "controller_args": manifests[0].get("controller_args", []),
+            "controller_names": manifests[0].get("controller_names", {}), "merged_from": [str(s) for s in shards],
             "shards": sorted(present), "of": n, "started": min(m.get("started", "") for m in manifests)}
     _write_atomic(out / "run.json", json.dumps(info, indent=2).encode())
     return finalize(out, campaign, entries, info)

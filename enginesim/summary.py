@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .controllers import differences, same_controller
 from .requirements import FAILING
 from .runner import RunError, counts, worst
 
@@ -33,6 +34,17 @@ def _num(x, unit=""):
     return f"{x:.4g}{(' ' + unit) if unit else ''}"
 
 
+def _controller(c) -> str:
+    """One line naming the ECS under test of a manifest."""
+    if not c:
+        return "unknown"
+    what = {"reference": "the reference ECS", "fmu": f"FMU {c.get('fmu')}"}.get(c.get("kind"), c.get("entry"))
+    dist = f", {c['distribution']} {c.get('version')}" if c.get("distribution") else ""
+    sha = f", sha256 {str(c['sha256'])[:12]}" if c.get("sha256") else ""
+    settings = f", settings {json.dumps(c['settings'])}" if c.get("settings") else ""
+    return f"{what}{dist}{sha}{settings}"
+
+
 def table(df: pd.DataFrame) -> str:
     """A plain fixed-width table (no index)."""
     if not len(df):
@@ -52,6 +64,7 @@ def show(path, n_worst: int = 10) -> str:
     lines = [f"campaign {m.get('campaign')}  ({m.get('campaign_file')})",
              f"engines {', '.join(m.get('engines', {}) or [m.get('engine', '?')])}  dt {m.get('dt_s')} s  "
              f"mode {m.get('mode')}  git {str(m.get('git_revision'))[:10]}",
+             f"controller {_controller(m.get('controller'))}",
              f"scenarios {len(sc)}: " + ", ".join(f"{k} {status.get(k, 0)}" for k in ("ok", "failed", "error")),
              f"wall time {_num(float(m.get('wall_s', 0.0)), 's')}   exit code {m.get('exit_code')}", "",
              "requirements:", requirement_table(v), ""]
@@ -84,6 +97,8 @@ class Diff:
     wall_new_s: float
     new_checks: pd.DataFrame = None    # (scenario, requirement) judged only in NEW, with verdicts
     dropped_checks: int = 0
+    controller: tuple = ()             # what changed in the controller under test (empty: the same)
+    controller_new: dict = None        # the new night's controller identity
 
     @property
     def regressed(self) -> bool:
@@ -94,7 +109,11 @@ class Diff:
 
     def report(self) -> str:
         ch = (self.wall_new_s / self.wall_old_s - 1) * 100 if self.wall_old_s > 0 else float("nan")
-        lines = [f"verdict flips: {len(self.flips)}", table(self.flips), "",
+        c = self.controller_new or {}
+        what = c.get("fmu") or c.get("entry") or "unknown"
+        lines = ([f"controller CHANGED: {'; '.join(self.controller)}"] if self.controller else
+                 [f"controller unchanged: {what}" + (f" (sha256 {str(c.get('sha256'))[:12]})" if c.get("sha256") else "")])
+        lines += [f"verdict flips: {len(self.flips)}", table(self.flips), "",
                  f"margins eroded (still passing): {len(self.eroded)}", table(self.eroded), "",
                  f"new errors: {len(self.new_errors)}", table(self.new_errors), "",
                  f"scenarios added {len(self.added)}, removed {len(self.removed)}",
@@ -132,5 +151,7 @@ def diff(old, new, tol: float = 0.25, abs_tol: float = 0.0) -> Diff:
     new_checks = new_checks[new_checks._merge == "left_only"].drop(columns="_merge").reset_index(drop=True)
     dropped = len(v0.merge(v1[keys], on=keys, how="left", indicator=True).query("_merge == 'left_only'"))
     return Diff(flips=flips, eroded=eroded, new_errors=new_errors, new_checks=new_checks, dropped_checks=dropped,
+                controller=() if same_controller(m0.get("controller"), m1.get("controller")) else
+                tuple(differences(m0.get("controller"), m1.get("controller"))), controller_new=m1.get("controller"),
                 added=sorted(set(s1.scenario) - set(s0.scenario)), removed=sorted(set(s0.scenario) - set(s1.scenario)),
                 wall_old_s=float(m0.get("wall_s", 0.0)), wall_new_s=float(m1.get("wall_s", 0.0)))

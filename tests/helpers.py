@@ -43,3 +43,18 @@ def mixed_scenarios(x62, params):
           for _, _, d, sa, _, g in cases]
     sc = [plant.scenario_params(x62, params, seed=k, faults=c[4]) for k, c in enumerate(cases)]
     return st, ip, sc
+
+
+class Wrapping:
+    """A controller around another (the reference ECS): its names, init and status, for a
+    test to change what its step hands back (no `fusable`: host mode calls it on NumPy)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.alarm_names, self.mode_names = inner.alarm_names, inner.mode_names
+
+    def init(self, engine, b):
+        return self.inner.init(engine, b)
+
+    def status(self, state):
+        return self.inner.status(state)

@@ -17,6 +17,7 @@ from enginesim.ecs.governor import slowdown_setpoint
 from enginesim.ecs.sensing import angle_speed, pick, redundancy_alarms, vote
 from enginesim.ecs.sequence import (AIR, FIRING, MODE_NAMES, RUNNING, START_WAIT, STOPPED, UNKNOWN,
                                     Sequence, StartLimits, advance_sequence, retrying)
+from helpers import Wrapping
 
 F = jnp.float32
 
@@ -196,18 +197,13 @@ def test_alarm_and_mode_names_and_status_shapes(x62, x92):
     assert ReferenceECS(x62, plant.make_params(x62), transfer_s=10.0) != ecs     # settings are in the key
 
 
-class Tap:
+class Tap(Wrapping):
     """A controller that keeps what host mode hands the reference ECS each period, with its
-    names and status but no `step_packed` (so host mode calls `step` on NumPy dicts)."""
+    names and status but not its `fusable`: host mode calls it on NumPy sensors, as it
+    calls any controller that is not pure JAX."""
     def __init__(self, inner):
-        self.inner, self.calls = inner, []
-        self.alarm_names, self.mode_names = inner.alarm_names, inner.mode_names
-
-    def init(self, engine, b):
-        return self.inner.init(engine, b)
-
-    def status(self, state):
-        return self.inner.status(state)
+        super().__init__(inner)
+        self.calls = []
 
     def step(self, state, sensors, t_s):
         self.calls.append((state, sensors, t_s))
@@ -216,7 +212,7 @@ class Tap:
 
 @pytest.fixture(scope="module")
 def tapped(x62):
-    """(the reference ECS, its host-mode calls by `step` on NumPy dicts, their run, the scenarios)."""
+    """(the reference ECS, its host-mode calls on NumPy dicts, their run, the scenarios)."""
     ecs = ReferenceECS(x62, plant.make_params(x62))
     tap = Tap(ecs)
     scs = [es.Scenario(name="start", duration_s=0.5, initial=es.Initial(crank_deg=212.0),
@@ -226,30 +222,29 @@ def tapped(x62):
     return ecs, tap.calls, es.simulate(x62, scs, controller=tap, mode="host", devices=1), scs
 
 
-def test_host_mode_call_on_numpy_gives_numpy_commands_bit_for_bit(x62, tapped):
-    """Host mode calls `step_packed` on the dispatch's packed result, or `step` on NumPy
-    sensors where a controller has no `step_packed`: both must give the same run bit for
-    bit, and `step` on NumPy the same state and commands as on JAX arrays, as NumPy arrays."""
+def test_host_mode_runs_a_fusable_controller_as_fused_mode_does_bit_for_bit(x62, tapped):
+    """Host mode runs a fusable controller (the reference ECS) as one jitted call on the
+    packed sensors, traced as fused mode traces it: the two modes' traces are equal bit for
+    bit. A controller that is not fusable gets NumPy sensors of the run's dtype (bus_ok was
+    float64 under x64 once) and agrees to rounding (its parameters are arguments of its own
+    jitted call there, not constants of the traced program)."""
     ecs, calls, by_dicts, scs = tapped
     params = ecs.plant_params
     assert len(calls) == 50
-    packed = es.simulate(x62, scs, controller=ecs, mode="host", devices=1)
-    pd.testing.assert_frame_equal(packed.timeseries(), by_dicts.timeseries(), check_exact=True)
-    pd.testing.assert_frame_equal(packed.events(), by_dicts.events(), check_exact=True)
-    assert packed.events().source.eq("ecs").any()
-    fired = False
+    host = es.simulate(x62, scs, controller=ecs, mode="host", devices=1)
+    fused = es.simulate(x62, scs, controller=ecs, mode="fused", devices=1)
+    pd.testing.assert_frame_equal(host.timeseries(), fused.timeseries(), check_exact=True)
+    pd.testing.assert_frame_equal(host.events(), fused.events(), check_exact=True)
+    assert host.events().source.eq("ecs").any()
+    a, b = host.timeseries(), by_dicts.timeseries()
+    for col in ("speed_rpm", "rail_p_bar", "inj_ms_1", "fcv_pct_1"):
+        scale = float(np.nanmax(np.abs(a[col])))
+        assert np.nanmax(np.abs(a[col] - b[col])) <= 1e-4 * scale + 1e-6, col
+    pd.testing.assert_frame_equal(host.events(), by_dicts.events(), check_exact=True)
     for state, sensors, t_s in calls[::7]:
         assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(sensors))
-        # a float32 run hands the controller float32 sensors (bus_ok was float64 under x64)
         assert {v.dtype for v in jax.tree.leaves(sensors) if v.dtype.kind == "f"} == {np.dtype(params.dt_s.dtype)}
-        c, cmd_np = ecs.step(state, sensors, t_s)
-        a, cmd_jax = ecs.step(state, jax.tree.map(jnp.asarray, sensors), t_s)
-        assert all(isinstance(v, np.ndarray) for v in jax.tree.leaves(cmd_np))
-        assert not any(isinstance(v, np.ndarray) for v in jax.tree.leaves(cmd_jax))
-        for u, v in zip(jax.tree.leaves((a, cmd_jax)), jax.tree.leaves((c, cmd_np)), strict=True):
-            assert np.asarray(u).dtype == v.dtype and np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True)
-        fired |= bool(np.max(cmd_np.inj_dur[1]) > 0.0)
-    assert fired          # the warm engine injects: the comparison covers the injection
+    assert float(np.max(b.inj_ms_1)) > 0.0        # the warm engine injects: the comparison covers it
 
 
 def test_a_pickup_reading_high_is_outvoted_by_the_crank_angle_speed_where_there_is_one(x62, tapped):

@@ -15,7 +15,7 @@ import pytest
 
 import enginesim as es
 from enginesim import driver
-from enginesim.ecs import reference
+from enginesim import host_adapter
 
 
 class _Captured(Exception):
@@ -31,7 +31,7 @@ def _capture(monkeypatch, mode, n_dev):
     """{name: (jitted function, args, static kwargs)} of the programs a run calls, taken
     at their first call. Nothing is compiled: the last one raises, and `_host_period`
     hands back zeros of its result's shapes (`eval_shape`) so the host loop reaches the
-    controller's program."""
+    controller's program (host mode's adapter of a fusable controller)."""
     seen = {}
 
     def recorder(mod, name, stop):
@@ -48,7 +48,7 @@ def _capture(monkeypatch, mode, n_dev):
         recorder(driver, "_fused_chunk", stop=True)
     else:
         recorder(driver, "_host_period", stop=False)
-        recorder(reference, "_host_step", stop=True)
+        recorder(host_adapter, "_fusable_step", stop=True)
     with pytest.raises(_Captured):
         es.simulate("x62df", _scenarios(), mode=mode, devices=n_dev)
     return seen
@@ -59,7 +59,7 @@ def test_every_program_of_a_run_lowers_for_cuda(monkeypatch, mode, n_dev):
     if len(jax.devices("cpu")) < n_dev:
         pytest.skip(f"{n_dev} CPU devices needed")
     seen = _capture(monkeypatch, mode, n_dev)
-    assert set(seen) == ({"_fused_chunk"} if mode == "fused" else {"_host_period", "_host_step"})
+    assert set(seen) == ({"_fused_chunk"} if mode == "fused" else {"_host_period", "_fusable_step"})
     for name, (fn, args, kwargs) in seen.items():
         if "tile" in kwargs:
             kwargs = {**kwargs, "tile": None}
@@ -68,7 +68,7 @@ def test_every_program_of_a_run_lowers_for_cuda(monkeypatch, mode, n_dev):
         # no custom call at all: the programs are plain StableHLO, which XLA:GPU compiles
         # (a callback or a solver would show here, or fail to lower)
         assert re.findall(r"custom_call @([\w.]+)", exp.mlir_module()) == [], name
-        if name != "_host_step":     # the controller's own program is one device's
+        if name != "_fusable_step":     # the controller's own program is one device's
             assert exp.nr_devices == n_dev, name
 
 
@@ -93,7 +93,7 @@ def test_no_program_holds_order_dependent_scatters_or_default_precision_products
     for name, (fn, args, kwargs) in seen.items():
         eqns = list(_equations(fn.trace(*args, **{**kwargs, "tile": None} if "tile" in kwargs else kwargs).jaxpr))
         prims = {e.primitive.name for e in eqns}
-        if name != "_host_step":          # the walk reaches the loops' bodies (the ECS has none)
+        if name != "_fusable_step":       # the walk reaches the loops' bodies (the ECS has none)
             assert {"scatter", "scan", "cond"} <= prims, name
         for e in eqns:
             if e.primitive.name in ("scatter-add", "scatter_add", "scatter-mul", "scatter_mul"):

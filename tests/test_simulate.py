@@ -121,9 +121,11 @@ def test_a_failing_scenario_is_stopped_and_spoils_nothing(fused):
     ctrl = NaNInjector(ReferenceECS(spec, params), row=2, t_s=1.5)
     res = es.simulate(spec, mixed(), controller=ctrl, windows=[WIN])
     s = res.scenarios().set_index("scenario")
-    assert list(s.status) == ["ok", "ok", "failed", "ok"]
+    # a controller's non-finite command is the controller's error, named by its field
+    assert list(s.status) == ["ok", "ok", "error", "ok"]
     f = s.loc["load_step"]
-    assert 1.5 <= f.failed_t_s <= 1.52 and f.failed_stage == "fuel" and "fcv_pct" in f.failed_detail
+    assert f.failed_t_s == pytest.approx(1.5) and f.failed_stage == "controller"
+    assert f.failed_detail == "command fcv_pct_1 is not finite"
     ts = res.timeseries()
     assert ts[ts.scenario == "load_step"].t_s.max() <= 1.52
     good = ts[ts.scenario != "load_step"].reset_index(drop=True)
@@ -152,7 +154,8 @@ def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32, 
     fcv[1] = np.nan
     bad = dataclasses.replace(good, fcv_pct=fcv)
     assert params32.ring == 101
-    hl = driver.Health(failed=np.zeros(2, bool), fail_step=np.zeros(2, np.int32), fail_cmd=good)
+    hl = driver.Health(failed=np.zeros(2, bool), fail_step=np.zeros(2, np.int32), fail_cmd=good,
+                       cmd_bad=np.zeros(2, np.int32))
     cyc = np.full((2, 4, x62.n_cyl, 4), np.nan, np.float32)
     period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, n_ecs,
                                                    driver.WindowLayout((), ()), ())[0])

@@ -1,20 +1,30 @@
-"""The engine control system side: the Controller protocol (DESIGN.md "The controller")
-and the reference ECS, the stand-in for the engine control software under test."""
+"""The engine control system side: the Controller protocol (`docs/controllers.md`) and the
+reference ECS, the stand-in for the engine control software under test."""
 from typing import Any, Protocol
 
 from .reference import ECSSettings, ReferenceECS
 
 
 class Controller(Protocol):
-    """init(engine, batch_size) -> state; step(state, sensors, t_s) -> (state, commands).
-    `sensors` and `commands` are pytrees of arrays with a leading batch axis; commands are
-    `plant.PlantInputs`. Fused mode traces `step` into the plant scan (pure JAX); on several
-    devices each runs `step` on its own block of rows (per-scenario data goes in the state).
-    Optional, for host mode: `step_packed(state, sensors, t_s, io) -> (state, commands)`
-    with the sensors as one (B, N) NumPy array laid out by `io.sensors` and the commands as
-    one (B, M) array laid out by `io.commands` (`packing.PackedIO`: a full `PlantInputs`
-    frame; the driver sets its load columns), the way a wrapper of compiled ECS code takes
-    flat value vectors; host mode then calls it instead of `step`."""
+    """The ECS under test, as the driver calls it. Every array has a leading batch axis.
+
+    - `init(engine, batch_size) -> state`: the controller's state for a batch (any pytree
+      in fused mode; anything in host mode).
+    - `step(state, sensors, t_s) -> (state, commands)`, once per ECS period: `sensors` is
+      the dict of what the controller reads (`enginesim interface ENGINE`), `t_s` the
+      period's end; `commands` a `plant.PlantInputs`, or a dict of its fields or of flat
+      interface names (`inj_dur_3_1`), the rest from the engine file's nominal frame.
+
+    Optional:
+    - `fusable = True`: `step` is pure JAX, so campaigns fuse it into the plant scan
+      (mode auto); without it campaigns run it in host mode, on NumPy arrays.
+    - `status(state) -> dict` with `mode` (B,) int codes and `alarms` (B, A) bools, named by
+      `mode_names` {code: name}, `alarm_names` (A names) and `fuel_mode_names`; its other
+      entries (B,) are recorded as timeseries signals. The events come from these.
+    - `errors(state) -> {row: message}` (host mode): scenarios the controller cannot go on
+      with (an FMU instance that returned Error); each stops there as an `error`.
+    - `close(state)`: called once the run is over (free instances, end processes).
+    """
 
     def init(self, engine, batch_size: int) -> Any: ...
 

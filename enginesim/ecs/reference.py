@@ -34,7 +34,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from ..packing import Bundle, PackedIO, Packer
 from ..plant.inputs import PlantInputs, nominal_inputs
 from ..plant.openloop import _duration
 from ..plant.params import BAR, DEG, PlantParams
@@ -188,12 +187,13 @@ class ReferenceECS:
 
     mode_names = MODE_NAMES
     fuel_mode_names = dualfuel.FUEL_MODE_NAMES
+    fusable = True                  # pure JAX: fused into the plant scan where the mode allows
 
     def __init__(self, spec: EngineSpec, params: PlantParams, period_s: float = 0.01,
                  settings: ECSSettings | None = None, **overrides):
         self.spec, self.plant_params, self.period_s = spec, params, period_s
+        self._cached_key = None
         st = self.settings = dataclasses.replace(settings or ECSSettings(), **overrides)
-        self._params = self._commands = None        # host mode's packed parameters and commands' layout
         self.alarm_names = alarm_names(spec)
         dt = params.dt_s.dtype
         f = lambda v: jnp.asarray(v, dt)
@@ -221,13 +221,17 @@ class ReferenceECS:
             template=nominal_inputs(spec, dtype=dt))
 
     # Equal settings hash equal, so repeated simulate() calls reuse the compiled program
-    # (the controller is a static argument of the fused chunk).
+    # (the controller is a static argument of the fused chunk and of host mode's call);
+    # the key is made once: the engine's digest takes a millisecond, and host mode's
+    # jitted call hashes its static arguments every ECS period.
     def _key(self):
-        p = self.plant_params
-        return (self.spec.digest(), float(p.dt_s), str(p.dt_s.dtype), self.period_s, self.settings)
+        if self._cached_key is None:
+            p = self.plant_params
+            self._cached_key = (self.spec.digest(), float(p.dt_s), str(p.dt_s.dtype), self.period_s, self.settings)
+        return self._cached_key
 
     def __eq__(self, other):
-        return isinstance(other, ReferenceECS) and self._key() == other._key()
+        return isinstance(other, ReferenceECS) and (self is other or self._key() == other._key())
 
     def __hash__(self):
         return hash(self._key())
@@ -251,26 +255,8 @@ class ReferenceECS:
                         crank_ok=jnp.zeros((b, 2), bool))
 
     def step(self, state: ECSState, sensors: dict, t_s):
-        """Traced (fused mode) or on JAX arrays: JAX commands. On NumPy sensors the commands
-        come back as NumPy arrays, from one transfer (`_host_step`)."""
-        if not all(isinstance(x, np.ndarray) for x in jax.tree.leaves(sensors)):
-            return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
-        if self._commands is None:
-            self._commands = Packer.of(_batched_step.eval_shape(self.plant_params, self.params, self.period_s,
-                                                                state, sensors)[1])
-        state, packed = self.step_packed(state, sensors, t_s, PackedIO(None, self._commands))
-        return state, self._commands.unpack(packed, np)
-
-    def step_packed(self, state: ECSState, sensors, t_s, io: PackedIO):
-        """Host mode's packed call: sensors a (B, N) NumPy array laid out by `io.sensors`
-        (or a dict of arrays where that is None), the commands back as one (B, M) NumPy
-        array laid out by `io.commands`."""
-        if self._params is None:
-            bundle = Bundle.of((self.plant_params, self.params), batched=False)
-            self._params = bundle, jax.device_put(bundle.pack(jax.tree.map(np.asarray, (self.plant_params, self.params))))
-        bundle, arrays = self._params
-        state, packed = _host_step(arrays, state, sensors, bundle=bundle, io=io, period=self.period_s)
-        return state, np.asarray(packed)
+        """One ECS period for the batch (traced in fused mode, one jitted call otherwise)."""
+        return _batched_step(self.plant_params, self.params, self.period_s, state, sensors)
 
     def status(self, state: ECSState) -> dict:
         """Batched: mode (B,) int32 (`mode_names`), alarms (B, A) bool (`alarm_names`),
@@ -280,22 +266,18 @@ class ReferenceECS:
                 "gas_share": state.gas_share, "fuel_cmd_pct": 100.0 * state.fuel_cmd}
 
 
+def reference_ecs(engine: EngineSpec, *, dt_s: float, ecs_period_s: float, dtype: str = "float32", **settings):
+    """The reference ECS as a controller factory (`controllers.REFERENCE_ENTRY`): the
+    campaign's `[ecs]` table, or --controller-setting pairs, are its ECSSettings."""
+    from ..plant.params import make_params
+    return ReferenceECS(engine, make_params(engine, dt_s=dt_s, dtype=dtype), ecs_period_s,
+                        settings=ECSSettings(**settings))
+
+
 @partial(jax.jit, static_argnames=("period",))
 def _batched_step(pp, ep, period, state, sensors):
     """Jitted, so that a call on arrays is one dispatch (inlined when fused)."""
     return jax.vmap(lambda s, x: _step(pp, ep, period, s, x))(state, sensors)
-
-
-@partial(jax.jit, static_argnames=("bundle", "io", "period"))
-def _host_step(arrays, state, sensors, bundle, io, period):
-    """`_batched_step` as host mode calls it every period: the parameters (the plant's and
-    the ECS's, 155 arrays) packed into two, the sensors (15) one array in where the caller
-    packed them, the commands (22) one array out. On CPU each array a dispatch takes or
-    returns costs microseconds (a NumPy one about 6 us more, for its transfer)."""
-    pp, ep = bundle.unpack(arrays, jnp)
-    x = sensors if io.sensors is None else io.sensors.unpack(sensors, jnp)
-    state, cmd = _batched_step(pp, ep, period, state, x)
-    return state, io.commands.pack(cmd, jnp)
 
 
 def _latest(new, old):

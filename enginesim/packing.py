@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -117,11 +116,3 @@ class Bundle:
         if not self.batched:
             leaves = [x[0] for x in leaves]
         return jax.tree.unflatten(self.treedef, leaves)
-
-
-class PackedIO(NamedTuple):
-    """Host mode's packed controller interface (static): `sensors` lays out the (B, N)
-    array a controller's `step_packed` reads, `commands` the (B, M) array it returns (a
-    full `PlantInputs` frame)."""
-    sensors: Packer
-    commands: Packer

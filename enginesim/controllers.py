@@ -58,6 +58,12 @@ class ControllerSpec:
         """With the command line's --controller (an entry, or a path to an .fmu relative to
         the working directory) and --controller-setting KEY=VALUE pairs, which replace the
         file's: a different controller drops the file's settings (they were for it)."""
+        try:
+            return self._overridden(entry, settings, cwd)
+        except ValueError as e:
+            raise ControllerError(str(e)) from None
+
+    def _overridden(self, entry, settings, cwd):
         cs = self
         if entry:
             if entry.endswith(".fmu"):

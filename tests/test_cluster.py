@@ -166,3 +166,39 @@ def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
                        cwd=__import__("pathlib").Path(__file__).parent.parent)
     assert r.returncode == 2 and "--scheduler" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "x").exists()
+
+
+ENTRY_MODULE = '''
+"""A controller factory beside the campaign file, which each worker imports itself."""
+import os
+
+from enginesim.ecs.reference import reference_ecs
+
+
+def make(engine, *, dt_s, ecs_period_s, dtype, detect_s=0.5):
+    ecs = reference_ecs(engine, dt_s=dt_s, ecs_period_s=ecs_period_s, dtype=dtype, detect_s=detect_s)
+    ecs.built_in = os.getpid()
+    return ecs
+'''
+
+
+def test_workers_build_a_controller_from_an_entry_beside_the_campaign_file(cluster, tmp_path):
+    """Each worker imports the module from the campaign file's directory (on the shared
+    file system) and builds the controller itself: the results equal one machine's."""
+    _, client = cluster
+    d = tmp_path / "campaign"
+    d.mkdir()
+    (d / "cluster_ecs.py").write_text(ENTRY_MODULE)
+    text = CAMPAIGN.text.replace('record_hz = 20\n', 'record_hz = 20\n\n[controller]\nentry = "cluster_ecs:make"\n'
+                                 'settings = { detect_s = 0.3 }\n', 1)
+    f = d / "cluster.toml"
+    f.write_text(text)
+    local = run_campaign(f, tmp_path / "local", batch=BATCH)
+    on_cluster = run_campaign(f, tmp_path / "cluster", batch=BATCH, client=client)
+    assert local.code == on_cluster.code == 0
+    _assert_same(tmp_path / "cluster", tmp_path / "local")
+    pids = set(client.run(os.getpid).values())
+    imported = client.run(lambda: __import__("sys").modules.get("cluster_ecs") is not None)
+    assert any(imported.values()) and os.getpid() not in pids
+    m = __import__("json").loads((tmp_path / "cluster" / "manifest.json").read_text())
+    assert m["controller"]["entry"] == "cluster_ecs:make" and m["controller"]["settings"] == {"detect_s": 0.3}

@@ -270,6 +270,12 @@ def reference_ecs(engine: EngineSpec, *, dt_s: float, ecs_period_s: float, dtype
     """The reference ECS as a controller factory (`controllers.REFERENCE_ENTRY`): the
     campaign's `[ecs]` table, or --controller-setting pairs, are its ECSSettings."""
     from ..plant.params import make_params
+    known = {f.name: f for f in dataclasses.fields(ECSSettings)}
+    for k, v in settings.items():
+        if k not in known:
+            raise TypeError(f"{k}: no setting of the reference ECS (known: {', '.join(known)})")
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f"{k}: expected a number, got {v!r}")
     return ReferenceECS(engine, make_params(engine, dt_s=dt_s, dtype=dtype), ecs_period_s,
                         settings=ECSSettings(**settings))
 

@@ -203,14 +203,24 @@ class Interface:
                 if f.name not in DRIVER_FIELDS}
 
     # ------------------------------------------------------------------ flat names
-    def read(self, sensors: dict) -> dict:
-        """The sensors dict a controller gets, as {interface name: (B,) array} (views of
-        NumPy arrays, slices of JAX ones)."""
+    @cached_property
+    def _places(self) -> dict:
+        """interface name -> (sensors dict key, column or None)."""
         out = {}
         for s in self.signals:
             key, _, rest = s.where.partition("[")
+            out[s.name] = (key, None if rest == ":]" else int(rest[3:-1]))
+        return out
+
+    def read(self, sensors: dict, names=None) -> dict:
+        """The sensors dict a controller gets, as {interface name: (B,) array} (views of
+        NumPy arrays, slices of JAX ones), for every signal or the `names` given."""
+        places = self._places
+        out = {}
+        for name in (self.signal_names if names is None else names):
+            key, col = places[name]
             arr = sensors[key]
-            out[s.name] = arr if rest == ":]" else arr[:, int(rest[3:-1])]
+            out[name] = arr if col is None else arr[:, col]
         return out
 
     def frame(self, named: dict) -> dict:

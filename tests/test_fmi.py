@@ -110,6 +110,7 @@ def fmus(tmp_path_factory, x62):
     out["nobin"] = build.build(d, x62, version=3, name="nobin", binary=False)
     out["renamed"] = build.build(d, x62, version=3, name="renamed", names={"speed_a": "n_engine_rpm"},
                                  extra_inputs=("spare_in",))
+    out["boolean"] = build.build(d, x62, version=2, name="boolean", extra_inputs=("rcs_start:bool",))
     return out
 
 
@@ -199,6 +200,7 @@ def _refused(args, capsys, *words):
     ("nobin", ("no binary for this platform", "x86_64-linux")),
     ("once", ("only once per process",)),
     ("renamed", ("'n_engine_rpm'", "no interface signal", "mapping")),
+    ("boolean", ("input 'rcs_start' has type Boolean", "exchanges Real")),
 ])
 def test_a_bad_fmu_is_refused_with_one_line_before_anything_is_written(fmus, tmp_path, capsys, which, words):
     if which == "missing":

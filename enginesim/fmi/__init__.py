@@ -35,8 +35,9 @@ import numpy as np
 from ..ecs.protocol import ControllerCrash, ControllerError
 from ..interface import Interface
 
-# FMI types the adapter exchanges (others are refused when the FMU is loaded)
-TYPES = {"2": ("Real", "Integer", "Boolean"), "3": ("Float64", "Float32", "Int32", "Boolean")}
+# the FMI type the adapter exchanges (others are refused when the FMU is loaded): the
+# interface is floats, flags included (0/1)
+TYPES = {"2": ("Real",), "3": ("Float64",)}
 
 
 def _fmpy():
@@ -196,7 +197,7 @@ class FMUController:
         return FMUState(child=child, batch=int(batch_size))
 
     def step(self, state: "FMUState", sensors: dict, t_s):
-        named = self.iface.read(sensors)
+        named = self.iface.read(sensors, self.inputs)
         x = (np.stack([np.asarray(named[n], np.float64) for n in self.inputs], axis=1) if self.inputs
              else np.zeros((state.batch, 0)))
         t = float(t_s)

@@ -7,8 +7,9 @@ Messages are pickled tuples over stdin (requests) and the process's original std
 - ("init", config) -> ("ok", None) or ("error", message)
 - ("step", t_s, h_s, inputs (B, n_in) float64) -> ("ok", outputs (B, n_out) float64, {row: message})
   Each live instance gets its inputs, steps from t_s over h_s and gives its outputs; an
-  instance that returns Error or Fatal (or asks to terminate) is reported once with its
-  last log line and not stepped again (its outputs are NaN).
+  instance that returns Discard, Error or Fatal (or asks to terminate) is reported once
+  with its last log line and not stepped again (its outputs are NaN). Every variable is
+  a Real (FMI 2.0) or Float64 (FMI 3.0).
 - ("close",) -> ("ok", None), then the process ends.
 """
 from __future__ import annotations
@@ -19,10 +20,6 @@ import pickle
 import sys
 
 import numpy as np
-
-
-class _Terminate(Exception):
-    """An FMI 3 instance asked to end the simulation."""
 
 
 class Instances:
@@ -38,28 +35,23 @@ class Instances:
         kw = dict(guid=cfg["guid"], unzipDirectory=cfg["unzip_dir"], modelIdentifier=cfg["model_identifier"],
                   instanceName="enginesim")
         self.lib = fmi3.FMU3Slave(**kw) if self.v3 else fmi2.FMU2Slave(**kw)
-        self.exc = (FMICallException, _Terminate)
+        self.exc = FMICallException
         n = cfg["instances"]
-        self.inputs = self._groups(cfg["inputs"])
-        self.outputs = self._groups(cfg["outputs"])
+        self.vr_in, self.vr_out = self._refs(cfg["inputs"]), self._refs(cfg["outputs"])
         self.n_out = len(cfg["outputs"])
+        self._keep = []            # ctypes objects the FMU or our prototypes hold on to
+        self._calls()
         self.comps = []
-        self._keep = []            # ctypes objects the FMU may hold on to
         for row in range(n):
             self.comps.append(self._instantiate(row))
         for row, comp in enumerate(self.comps):
             self._call(row, self._setup, comp)
 
-    def _groups(self, variables):
-        """[(type, value references (ctypes array), positions in the vector)] per type."""
-        out = {}
-        for pos, (vr, typ) in enumerate(variables):
-            out.setdefault(typ, []).append((vr, pos))
-        groups = []
-        for typ, items in out.items():
-            arr = (ctypes.c_uint32 * len(items))(*[vr for vr, _ in items])
-            groups.append((typ, arr, np.array([p for _, p in items], np.intp)))
-        return groups
+    @staticmethod
+    def _refs(variables):
+        """The value references of a list of (vr, type) as a ctypes array (every one a
+        Real / Float64: the loader admits no other type)."""
+        return (ctypes.c_uint32 * len(variables))(*[vr for vr, _ in variables])
 
     def _log(self, row, message):
         self.messages[row] = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
@@ -95,8 +87,12 @@ class Instances:
 
     def _setup(self, comp):
         t0 = float(self.cfg["start_time"])
-        for vr, typ, value in self.cfg["parameters"]:
-            self._set(comp, [(typ, (ctypes.c_uint32 * 1)(vr), np.array([0]))], np.array([value], np.float64))
+        for vr, _, value in self.cfg["parameters"]:
+            vrs, val = (ctypes.c_uint32 * 1)(vr), (ctypes.c_double * 1)(value)
+            if self.v3:
+                self.lib.fmi3SetFloat64(comp, vrs, 1, val, 1)
+            else:
+                self.lib.fmi2SetReal(comp, vrs, 1, val)
         if self.v3:
             self.lib.fmi3EnterInitializationMode(comp, False, 0.0, t0, False, 0.0)
             self.lib.fmi3ExitInitializationMode(comp)
@@ -114,67 +110,50 @@ class Instances:
             self.dead[row] = f"{e}: {why}" if why != str(e) else str(e)
         return None
 
-    def _set(self, comp, groups, vec):
-        for typ, vrs, pos in groups:
-            n = len(vrs)
-            if typ in ("Real", "Float64"):
-                vals = np.ascontiguousarray(vec[pos], np.float64)
-                ptr = vals.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-                (self.lib.fmi3SetFloat64(comp, vrs, n, ptr, n) if self.v3 else self.lib.fmi2SetReal(comp, vrs, n, ptr))
-            elif typ == "Float32":
-                vals = (ctypes.c_float * n)(*vec[pos])
-                self.lib.fmi3SetFloat32(comp, vrs, n, vals, n)
-            elif typ in ("Integer", "Int32"):
-                vals = (ctypes.c_int32 * n)(*np.rint(np.nan_to_num(vec[pos])).astype(int))
-                (self.lib.fmi3SetInt32(comp, vrs, n, vals, n) if self.v3 else self.lib.fmi2SetInteger(comp, vrs, n, vals))
-            elif typ == "Boolean":
-                flags = [bool(x > 0.5) for x in vec[pos]]
-                if self.v3:
-                    self.lib.fmi3SetBoolean(comp, vrs, n, (ctypes.c_bool * n)(*flags), n)
-                else:
-                    self.lib.fmi2SetBoolean(comp, vrs, n, (ctypes.c_int32 * n)(*flags))
-
-    def _get(self, comp, out):
-        for typ, vrs, pos in self.outputs:
-            n = len(vrs)
-            if typ in ("Real", "Float64"):
-                vals = np.empty(n, np.float64)
-                ptr = vals.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-                (self.lib.fmi3GetFloat64(comp, vrs, n, ptr, n) if self.v3 else self.lib.fmi2GetReal(comp, vrs, n, ptr))
-                out[pos] = vals
-            elif typ == "Float32":
-                vals = (ctypes.c_float * n)()
-                self.lib.fmi3GetFloat32(comp, vrs, n, vals, n)
-                out[pos] = list(vals)
-            elif typ in ("Integer", "Int32"):
-                vals = (ctypes.c_int32 * n)()
-                (self.lib.fmi3GetInt32(comp, vrs, n, vals, n) if self.v3 else self.lib.fmi2GetInteger(comp, vrs, n, vals))
-                out[pos] = list(vals)
-            elif typ == "Boolean":
-                vals = (ctypes.c_bool * n)() if self.v3 else (ctypes.c_int32 * n)()
-                (self.lib.fmi3GetBoolean(comp, vrs, n, vals, n) if self.v3 else self.lib.fmi2GetBoolean(comp, vrs, n, vals))
-                out[pos] = [float(bool(v)) for v in vals]
-
-    def _step_one(self, comp, t, h, vec, out):
-        self._set(comp, self.inputs, vec)
+    def _calls(self):
+        """The FMU's set, doStep and get of each period, called straight through prototypes
+        of our own that take addresses, for all rows in one loop (fmpy's wrappers, which
+        build ctypes arrays from lists on each call, cost about 20 us an instance a period)."""
+        V, D, S, I = ctypes.c_void_p, ctypes.c_double, ctypes.c_size_t, ctypes.c_int
+        dll = self.lib.dll
+        addr = lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value
         if self.v3:
-            ev, term, early, last = ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()
-            self.lib.fmi3DoStep(comp, t, h, True, ctypes.byref(ev), ctypes.byref(term), ctypes.byref(early),
-                                ctypes.byref(last))
-            if term.value:
-                raise _Terminate("fmi3DoStep asked to terminate the simulation")
+            rw = ctypes.CFUNCTYPE(I, V, V, S, V, S)
+            step = ctypes.CFUNCTYPE(I, V, D, D, ctypes.c_bool, V, V, V, V)(addr("fmi3DoStep"))
+            flags, last = (ctypes.c_bool * 3)(), ctypes.c_double()
+            self._keep += [flags, last]
+            a = [ctypes.addressof(flags) + k * ctypes.sizeof(ctypes.c_bool) for k in range(3)] + [ctypes.addressof(last)]
+            # a request to terminate the simulation ends the instance, as an error does
+            do = lambda c, t, h: step(c, t, h, True, *a) or (5 if flags[1] else 0)
+            setf, getf = rw(addr("fmi3SetFloat64")), rw(addr("fmi3GetFloat64"))
+            self._sets = lambda c, vr, n, p: setf(c, vr, n, p, n)
+            self._gets = lambda c, vr, n, p: getf(c, vr, n, p, n)
         else:
-            self.lib.fmi2DoStep(comp, t, h, True)
-        self._get(comp, out)
+            rw = ctypes.CFUNCTYPE(I, V, V, S, V)
+            step = ctypes.CFUNCTYPE(I, V, D, D, I)(addr("fmi2DoStep"))
+            do = lambda c, t, h: step(c, t, h, 1)
+            self._sets, self._gets = rw(addr("fmi2SetReal")), rw(addr("fmi2GetReal"))
+        self._do = do
 
     def step(self, t, h, inputs):
-        n = len(self.comps)
-        outputs = np.full((n, self.n_out), np.nan)
+        n, n_in, n_out = len(self.comps), len(self.vr_in), self.n_out
+        outputs = np.full((n, n_out), np.nan)
+        inputs = np.ascontiguousarray(inputs, np.float64)
+        vr_in, vr_out = ctypes.addressof(self.vr_in), ctypes.addressof(self.vr_out)
+        ib, ob = inputs.ctypes.data, outputs.ctypes.data
+        t, h = float(t), float(h)
         for row, comp in enumerate(self.comps):
-            if row not in self.dead:
-                self._call(row, self._step_one, comp, t, h, inputs[row], outputs[row])
-                if row in self.dead:
-                    outputs[row] = np.nan
+            if row in self.dead:
+                continue
+            st = self._sets(comp, vr_in, n_in, ib + 8 * row * n_in) if n_in else 0
+            if st <= 1:
+                st = max(st, self._do(comp, t, h))
+            if st <= 1 and n_out:
+                st = max(st, self._gets(comp, vr_out, n_out, ob + 8 * row * n_out))
+            if st > 1:
+                label = {2: "Discard", 3: "Error", 4: "Fatal", 5: "terminateSimulation"}.get(st, f"status {st}")
+                self.dead[row] = f"the FMU returned {label}: {self.messages.get(row, 'no log message')}"
+                outputs[row] = np.nan
         new = {row: why for row, why in self.dead.items() if row not in self.reported}
         self.reported |= set(new)
         return outputs, new

@@ -3,7 +3,7 @@ headers that fmpy ships, a modelDescription.xml written here for an engine's cyl
 injectors and fuel pumps. FMI 2.0 or 3.0; variants that crash, return Error, may be
 instantiated only once per process, have no co-simulation interface or no binary, or
 name their variables otherwise (`names`: interface name -> FMU variable name, and
-`extra_inputs`, FMU inputs the ECS does not use)."""
+`extra_inputs`, FMU inputs the ECS does not use; a name ending in ":bool" is a Boolean)."""
 from __future__ import annotations
 
 import os
@@ -33,9 +33,10 @@ def outputs(spec) -> list[str]:
 
 def _variables(version, spec, params, names=None, extra_inputs=()):
     names = names or {}
-    rows = []   # (name, vr, causality, variability, start)
+    rows = []   # (name, vr, causality, variability, start); a start of False: a Boolean
     rows += [(names.get(n, n), k, "input", "continuous", 0.0) for k, n in enumerate(INPUTS)]
-    rows += [(n, 50 + k, "input", "continuous", 0.0) for k, n in enumerate(extra_inputs)]
+    rows += [(n.removesuffix(":bool"), 50 + k, "input", "discrete" if n.endswith(":bool") else "continuous",
+              False if n.endswith(":bool") else 0.0) for k, n in enumerate(extra_inputs)]
     rows += [(n, 10 + k, "parameter", "fixed", params.get(n, v)) for k, (n, v) in enumerate(PARAMS)]
     rows += [(names.get(n, n), 100 + k, "output", "discrete", None) for k, n in enumerate(outputs(spec))]
     return rows
@@ -53,8 +54,9 @@ def model_description(version, spec, name, token, *, once=False, cosim=True, par
         for n, vr, caus, varb, start in rows:
             init = ' initial="exact"' if caus == "parameter" else ""
             st = f' start="{start!r}"' if start is not None else ""
+            typ, st = ("Boolean", ' start="false"') if start is False else ("Real", st)
             var.append(f'    <ScalarVariable name={quoteattr(n)} valueReference="{vr}" causality="{caus}" '
-                       f'variability="{varb}"{init}><Real{st}/></ScalarVariable>')
+                       f'variability="{varb}"{init}><{typ}{st}/></ScalarVariable>')
         outs = [i + 1 for i, r in enumerate(rows) if r[2] == "output"]
         structure = "<ModelStructure><Outputs>" + "".join(f'<Unknown index="{i}"/>' for i in outs) + \
                     "</Outputs></ModelStructure>"
@@ -67,7 +69,8 @@ def model_description(version, spec, name, token, *, once=False, cosim=True, par
         var = ['    <Float64 name="time" valueReference="999" causality="independent" variability="continuous"/>']
         for n, vr, caus, varb, start in rows:
             st = f' start="{start!r}"' if start is not None else ""
-            var.append(f'    <Float64 name={quoteattr(n)} valueReference="{vr}" causality="{caus}" '
+            typ, st = ("Boolean", ' start="false"') if start is False else ("Float64", st)
+            var.append(f'    <{typ} name={quoteattr(n)} valueReference="{vr}" causality="{caus}" '
                        f'variability="{varb}"{st}/>')
         structure = "<ModelStructure>" + "".join(f'<Output valueReference="{vr}"/>' for _, vr, c, _, _ in rows
                                                  if c == "output") + "</ModelStructure>"

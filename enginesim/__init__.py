@@ -1,5 +1,5 @@
 """enginesim: a vectorised batch simulator of large two-stroke marine engines for testing
-engine control software. See README.md and DESIGN.md."""
+engine control software. See README.md and docs/."""
 import jax as _jax
 
 # float64 runs (the accuracy reference) need JAX's 64-bit mode; every array the package

@@ -1,4 +1,4 @@
-"""The `enginesim` command line. Exit codes (DESIGN.md): 0 all requirements pass, 1 some
+"""The `enginesim` command line. Exit codes (docs/design.md): 0 all requirements pass, 1 some
 fail, 2 bad input or usage (one line, no traceback), 3 a simulation error."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """What the driver records and what the controller reads, per scenario: the sensor frame
-the ECS gets each period, the recorded signals (DESIGN.md names), and the crank-angle
+the ECS gets each period, the recorded signals (docs/design.md names), and the crank-angle
 resolved signals of the time windows a caller asks for."""
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def controller_inputs(params, scen, table, state: plant.PlantState, t) -> dict:
 
 
 def plant_frame(params: plant.PlantParams, s: plant.PlantState) -> dict:
-    """The recorded plant signals (one scenario), DESIGN.md names."""
+    """The recorded plant signals (one scenario), docs/design.md names."""
     _, vol, g = piston(params, s.crank - params.tdc_angle)
     p = s.mass * params.gas_r * s.temp / vol
     p_scav = boundary(params, s.load)[0]
@@ -88,7 +88,7 @@ SIGNAL_ORDER = ("speed_rpm", "crank_deg", "rail_p_bar", "pilot_rail_p_bar", "sca
 
 
 def signal_order(keys) -> list:
-    """DESIGN.md order first, then the rest (controller status) by name."""
+    """docs/design.md order first, then the rest (controller status) by name."""
     rank = {k: i for i, k in enumerate(SIGNAL_ORDER)}
     return sorted(keys, key=lambda k: (rank.get(k, len(rank)), k))
 

@@ -1,6 +1,6 @@
 """Results of a run: tables built from the decimated records (`timeseries`, `cycles`,
 `events`, `scenarios`, `crank`), written to and read back from a results directory
-(DESIGN.md "Results directory"). Every file is written atomically (a temporary name, then
+(docs/results-format.md). Every file is written atomically (a temporary name, then
 a rename); `manifest.json` goes last, so a directory with a manifest is complete."""
 from __future__ import annotations
 

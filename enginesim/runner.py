@@ -45,7 +45,7 @@ class RunError(ValueError):
 
 @dataclass(frozen=True)
 class Outcome:
-    """What a run, judge or merge ended with: the directory and its exit code (DESIGN.md:
+    """What a run, judge or merge ended with: the directory and its exit code (docs/design.md:
     0 all requirements pass, 1 some fail, 3 a simulation error)."""
     path: Path
     code: int

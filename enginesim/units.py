@@ -1,5 +1,5 @@
 """Units from signal names: the unit is the last part of the name, before any 1-based
-cylinder or pump index (DESIGN.md: `rail_p_bar`, `p_cyl_bar_3`, `t_s`)."""
+cylinder or pump index (docs/design.md: `rail_p_bar`, `p_cyl_bar_3`, `t_s`)."""
 from __future__ import annotations
 
 UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "l", "s")

@@ -1,5 +1,5 @@
 """es.simulate in fused mode with the reference ECS: the paper's start at 212 deg to
-36 rpm, a warm engine holding its setpoint, result tables with the DESIGN.md names."""
+36 rpm, a warm engine holding its setpoint, result tables with the docs/design.md names."""
 import numpy as np
 import pytest
 

@@ -1,5 +1,5 @@
 """The plant: one pure JAX step for all cylinders, both rails and the crank, and time
-loops over it. Stages (DESIGN.md "The plant step"): actuation, fuel systems, cylinders,
+loops over it. Stages (docs/design.md "The plant step"): actuation, fuel systems, cylinders,
 mechanics, feedback, sensors, evaluation."""
 from . import faults, kinematics
 from .faults import FaultSlots, fault_slots

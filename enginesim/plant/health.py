@@ -16,7 +16,7 @@ from .scenario import ScenarioParams
 from .state import PlantState
 from .step import prime, step
 
-# state fields by the pipeline stage that writes them (DESIGN.md "The plant step")
+# state fields by the pipeline stage that writes them (docs/design.md "The plant step")
 STAGES = (
     ("actuation", ("ev_lift", "gav_pos")),
     ("fuel", ("rail_p", "pilot_p", "inj_elapsed", "pil_elapsed", "gas_p", "gas_quality", "gas_unburnt",

@@ -306,7 +306,7 @@ def actuator_layout(spec: EngineSpec) -> tuple[tuple[str, int, int], ...]:
 
 def signal_bank_index(spec: EngineSpec) -> dict[str, int]:
     """Where each signal starts in the plant's signal bank: engine signals, then one block
-    of n_cyl entries per cylinder signal (DESIGN.md signal names)."""
+    of n_cyl entries per cylinder signal (docs/design.md signal names)."""
     idx = {name: i for i, name in enumerate(SIGNALS_ENGINE)}
     for k, name in enumerate(SIGNALS_CYLINDER):
         idx[name] = len(SIGNALS_ENGINE) + k * spec.n_cyl

@@ -18,7 +18,7 @@ def cylinder_pressure(params: PlantParams, state: PlantState):
 
 def signals(params: PlantParams, state: PlantState) -> dict[str, np.ndarray]:
     """Signal name -> array with the state's leading shape. Per-cylinder signals are split
-    into `<name>_<i>` (1-based), as in DESIGN.md's signal names."""
+    into `<name>_<i>` (1-based), as in docs/design.md's signal names."""
     phi = np.asarray(state.crank)[..., None] - params.tdc_angle
     _, vol, g = piston(params, phi)
     p = np.asarray(state.mass) * np.asarray(params.gas_r) * np.asarray(state.temp) / np.asarray(vol)

@@ -1,5 +1,5 @@
 """The plant step: one pure function advancing every cylinder, both rails and the crank
-by dt. A linear pipeline of the stages of DESIGN.md, each a pure function in its own
+by dt. A linear pipeline of the stages of docs/design.md, each a pure function in its own
 module, vectorised over the cylinder axis."""
 from __future__ import annotations
 

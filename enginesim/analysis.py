@@ -26,12 +26,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .requirements import DERIVED_CYCLE_SIGNALS, revolution_speed
+
 VERDICT_COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
 # worst first: a scenario's verdict is the worst of its requirements' (and "error" if it
 # failed); an unexpected pass (xpass) fails a campaign as a failure does, a known failure
 # (xfail) ranks below them and above a requirement not judged (skipped)
 VERDICT_RANK = {"error": 0, "fail": 1, "xpass": 2, "xfail": 3, "skipped": 4, "pass": 5}
-DERIVED = ("speed_cycle_rpm", "pmax_spread_bar", "imep_spread_bar")
+DERIVED = ("speed_cycle_rpm",) + tuple(d for d in DERIVED_CYCLE_SIGNALS if d != "speed_cycle_rpm")  # shown in this order
 _KEYS = {"scenario", "t_s", "cycle"}
 
 
@@ -91,7 +93,7 @@ def tables(results) -> Tables:
     an `es.open_results` / `es.simulate` object."""
     if isinstance(results, Tables):
         return results
-    from .results import open_results
+    from .results import open_results, read_parquet
     if isinstance(results, (str, Path)):
         p = Path(results)
         if not (p / "manifest.json").is_file():
@@ -99,7 +101,7 @@ def tables(results) -> Tables:
         results = open_results(p)
     path = getattr(results, "path", None)
     v = path / "verdicts.parquet" if path is not None else None
-    verdicts = pd.read_parquet(v) if v is not None and v.is_file() else pd.DataFrame(columns=list(VERDICT_COLUMNS))
+    verdicts = read_parquet(v) if v is not None and v.is_file() else pd.DataFrame(columns=list(VERDICT_COLUMNS))
     batch = getattr(results, "batch", None)
     return Tables(scenarios=results.scenarios(), timeseries=results.timeseries(), cycles=results.cycles(),
                   events=results.events(), crank=results.crank(), verdicts=verdicts, manifest=results.manifest(),
@@ -214,16 +216,6 @@ def _derived_sources(cycles: pd.DataFrame, name: str) -> list[str]:
     return [c for c in cycles.columns if re.fullmatch(re.escape(base) + r"_\d+", c)]
 
 
-def revolution_speed(t_s: np.ndarray) -> np.ndarray:
-    """Mean speed of each revolution from the revolution end times, 60 / (end - previous
-    end); the first takes the second's value (as the requirements' speed_cycle_rpm)."""
-    d = np.diff(np.asarray(t_s, float))
-    if not d.size:
-        return np.full(len(t_s), np.nan)
-    v = np.where(d > 0, 60.0 / np.where(d > 0, d, 1.0), np.nan)
-    return np.r_[v[0], v]
-
-
 def series(results, scenario: str, signal: str) -> pd.DataFrame:
     """`t_s` and the signal's columns for one scenario: a timeseries column, a cycle column
     (per revolution), a derived per-revolution signal, or a `*` pattern over the columns of
@@ -238,7 +230,7 @@ def series(results, scenario: str, signal: str) -> pd.DataFrame:
     if src:
         rows = t.cycles[t.cycles.scenario == scenario]
         if signal == "speed_cycle_rpm":
-            v = revolution_speed(rows.t_s.to_numpy())
+            v = revolution_speed(rows.t_s.to_numpy(), rows.cycle.to_numpy() if "cycle" in rows else None)
         else:
             m = rows[src].to_numpy(float)
             v = m.max(axis=1) - m.min(axis=1) if len(m) else np.zeros(0)

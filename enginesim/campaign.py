@@ -21,6 +21,7 @@ from fnmatch import fnmatchcase
 from pathlib import Path
 
 from . import faults as flt
+from . import limits
 from .catalog import load_engine
 from .controllers import REFERENCE_ENTRY, ControllerSpec, parse_table, reference_spec
 from .ecs.reference import ECSSettings
@@ -31,6 +32,7 @@ from .spec import EngineFileError
 MODES = ("auto", "fused", "host")     # auto: fused for a fusable controller, host for any other
 DTYPES = ("float32", "float64")
 FAULT_KINDS = {t.__name__: t for t in flt.FAULT_TYPES} | {"PropellerEmergence": flt.PropellerEmergence}
+FAULT_CLASSES = {t.__name__ for t in flt.FAULT_TYPES}     # what a fault:<Kind> anchor may name
 _PATH = re.compile(r"^[a-z_][a-z0-9_]*(\[\d+\]|\.[a-z_][a-z0-9_]*)*$")
 _TOKEN = re.compile(r"\[(\d+)\]|\.?([a-z_][a-z0-9_]*)")
 
@@ -360,6 +362,10 @@ def expand_sweep(table: dict) -> list[dict]:
         raise ValueError("over: missing or empty (a table of field path = values or {from, to, step})")
     base = {k: v for k, v in table.items() if k not in ("name", "over")}
     axes = [(path, _values(v, f"over.{path}")) for path, v in over.items()]
+    count = math.prod(len(v) for _, v in axes)
+    if count > limits.HARD_MAX_SCENARIOS:
+        raise ValueError(f"over: {' x '.join(str(len(v)) for _, v in axes)} = {count:,} scenarios, more than "
+                         f"the {limits.HARD_MAX_SCENARIOS:,} a campaign may hold")
     for path, _ in axes:
         try:
             _set(_deep_copy(base), path, None)
@@ -399,10 +405,7 @@ def _settings(table) -> Settings:
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {s.mode!r}")
     if s.dtype not in DTYPES:
         raise ValueError(f"dtype: expected one of {', '.join(DTYPES)}, got {s.dtype!r}")
-    for k in ("dt_s", "ecs_period_s", "record_hz"):
-        v = getattr(s, k)
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{k}: must be a positive number, got {v}")
+    limits.timing(s.dt_s, s.ecs_period_s, s.record_hz)
     if not _SAFE.match(s.name):
         raise ValueError(f"name: must be letters, digits, '_', '.', '-' (safe as a file name), got {s.name!r}")
     return s
@@ -533,8 +536,19 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
             fail(where, e)
         if r.name in names:
             fail(where, f"name: duplicate requirement name {r.name!r}")
-        if not any(r.selects(e.scenario.name, e.scenario.tags) for e in entries):
+        selected = [e.scenario for e in entries if r.selects(e.scenario.name, e.scenario.tags)]
+        if not selected:
             fail(where, "scenarios/tags: selects no scenario of the campaign")
+        # a requirement that can only be skipped would make a vacuous green night
+        if r.after.startswith("fault:") and r.after[6:] not in FAULT_CLASSES:
+            fail(where, f"after: no fault kind {r.after[6:]!r} (known: {', '.join(sorted(FAULT_CLASSES))})")
+        anchors = [(sc, r.anchor_s(sc)) for sc in selected]
+        if all(a is None for _, a in anchors):
+            fail(where, f"after: no selected scenario has {r.after[6:] + ' ' if ':' in r.after else ''}fault "
+                        f"(after = {r.after!r}): the requirement would be skipped in every one")
+        if all(a is None or a + r.from_s >= sc.duration_s - 1e-9 for sc, a in anchors):
+            fail(where, f"from_s: its window opens {r.from_s:g} s after the anchor, after every selected scenario "
+                        f"has ended (the longest runs {max(sc.duration_s for sc in selected):g} s)")
         for pat in r.xfail:
             if not any(r.selects(e.scenario.name, e.scenario.tags) and fnmatchcase(e.scenario.name, pat)
                        for e in entries):

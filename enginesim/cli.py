@@ -3,6 +3,8 @@ fail, 2 bad input or usage (one line, no traceback), 3 a simulation error."""
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 
 from .catalog import list_engines, load_engine
@@ -27,9 +29,17 @@ def _cmd_engines(args) -> int:
 
 def _cmd_demo(args) -> int:
     from .demo import steady_state
+    from .limits import DT_S
     spec = load_engine(args.engine)
-    if args.seconds <= 0 or args.dt_ms <= 0 or args.batch < 1:
-        raise EngineFileError("demo: --seconds and --dt-ms must be positive, --batch at least 1")
+    if not 0 < args.seconds <= 3600:
+        raise EngineFileError(f"demo: --seconds: expected 0 to 3600 s, got {args.seconds:g}")
+    if not DT_S[0] * 1e3 <= args.dt_ms <= DT_S[1] * 1e3:
+        raise EngineFileError(f"demo: --dt-ms: expected {DT_S[0] * 1e3:g} to {DT_S[1] * 1e3:g} ms, got {args.dt_ms:g}")
+    if args.batch < 1:
+        raise EngineFileError("demo: --batch: at least 1")
+    rated_g = spec.rated_fuel_kg_per_cycle * 1e3
+    if args.fuel_g is not None and not 0 <= args.fuel_g <= 3 * rated_g:
+        raise EngineFileError(f"demo: --fuel-g: expected 0 to {3 * rated_g:.0f} g (3x rated), got {args.fuel_g:g}")
     if args.mode == "gas" and not spec.dual_fuel:
         raise EngineFileError(f"demo: --mode gas needs a dual-fuel engine; {spec.name} is {spec.engine.fuel}")
     fuel = None if args.fuel_g is None else args.fuel_g / 1e3
@@ -41,6 +51,16 @@ def _cmd_demo(args) -> int:
 
 def _devices(text):
     return None if text == "all" else _positive(text)
+
+
+def _finite(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
 
 
 def _positive(text):
@@ -57,6 +77,14 @@ def _finish(outcome) -> int:
     from .summary import requirement_table
     s = outcome.scenarios.status.value_counts().to_dict()
     print(requirement_table(outcome.verdicts))
+    if not len(outcome.scenarios):
+        print("no scenario in this selection (a shard with more jobs than scenarios): nothing to judge")
+    judged_here = set(outcome.verdicts.requirement) if len(outcome.verdicts) else set()
+    for name in outcome.vacuous:
+        if outcome.partial and name not in judged_here:
+            continue                     # selects nothing in this shard or replay
+        print(f"requirement {name}: every verdict skipped, it checked nothing"
+              + (" (a shard or an --only replay: not a failure)" if outcome.partial else ": the night is not green"))
     print(f"scenarios {len(outcome.scenarios)}: ok {s.get('ok', 0)}, failed {s.get('failed', 0)}, "
           f"error {s.get('error', 0)}; results in {outcome.path}; exit {outcome.code}")
     return outcome.code
@@ -79,7 +107,7 @@ def _cmd_run(args) -> int:
         outcome = run_campaign(args.campaign, args.out, shard=shard, resume=args.resume, mode=args.mode,
                                devices=args.devices, only=tuple(args.only or ()), batch=args.batch,
                                progress=not args.quiet, client=client, controller=args.controller,
-                               controller_settings=_settings(args))
+                               controller_settings=_settings(args), force=args.force)
     finally:
         if client is not None:
             client.close()
@@ -119,6 +147,10 @@ def _cmd_show(args) -> int:
 
 def _cmd_diff(args) -> int:
     from .summary import diff
+    from .runner import RunError
+    for name, v in (("--tol", args.tol), ("--abs-tol", args.abs_tol)):
+        if not v >= 0:
+            raise RunError(f"{name}: expected a number >= 0, got {v:g}")
     d = diff(args.old, args.new, tol=args.tol, abs_tol=args.abs_tol)
     print(d.report())
     return 1 if d.regressed else 0
@@ -165,7 +197,19 @@ def _cmd_plot(args) -> int:
 def _cmd_report(args) -> int:
     import matplotlib
     matplotlib.use("Agg")
+    from pathlib import Path
+
     from .report import write
+    from .runner import RunError
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir():
+            raise RunError(f"{out}: is a directory; --out names the HTML file to write")
+        up = out.parent
+        while not up.exists():
+            up = up.parent
+        if not up.is_dir() or not os.access(up, os.W_OK):
+            raise RunError(f"{out}: cannot be written ({up} is {'a file' if not up.is_dir() else 'not writable'})")
     print(write(args.dir, args.out))
     return 0
 
@@ -192,13 +236,13 @@ def main(argv=None) -> int:
     it.set_defaults(fn=_cmd_interface)
     d = sub.add_parser("demo", help="run an engine at fixed fuel and print its steady state")
     d.add_argument("--engine", default="x62df", help="bundled name or engine TOML path (default x62df)")
-    d.add_argument("--seconds", type=float, default=40.0, help="simulated time (default 40)")
-    d.add_argument("--dt-ms", type=float, default=1.0, help="plant step in ms (default 1)")
-    d.add_argument("--fuel-g", type=float, default=None,
+    d.add_argument("--seconds", type=_finite, default=40.0, help="simulated time (default 40)")
+    d.add_argument("--dt-ms", type=_finite, default=1.0, help="plant step in ms (default 1)")
+    d.add_argument("--fuel-g", type=_finite, default=None,
                    help="fuel per cylinder and cycle in g (default: rated, from the file's BSFC)")
     d.add_argument("--mode", choices=["diesel", "gas"], default="diesel",
                    help="diesel, or gas with pilot fuel (dual-fuel engines)")
-    d.add_argument("--batch", type=int, default=1, help="run this many copies at once (throughput)")
+    d.add_argument("--batch", type=_positive, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)
 
     r = sub.add_parser("run", help="run a campaign file into a results directory")
@@ -212,11 +256,13 @@ def main(argv=None) -> int:
     r.add_argument("--devices", type=_devices, default=None, help="number of local devices, or all (default)")
     r.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only scenarios whose name matches (fnmatch; repeatable): replays one scenario")
-    r.add_argument("--batch", type=int, default=128, help="most scenarios simulated at once (default 128)")
+    r.add_argument("--batch", type=_positive, default=128, help="most scenarios simulated at once (default 128)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the batches on a Dask distributed cluster (tcp://host:8786); OUT must be "
                         "a path every worker can reach")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--force", action="store_true",
+                   help="run a campaign beyond the limits of scenarios, steps or results size (docs/campaign-format.md)")
     r.set_defaults(fn=_cmd_run)
     j = sub.add_parser("judge", help="re-judge a results directory (edited requirements, no re-simulation)")
     j.add_argument("dir")
@@ -228,14 +274,14 @@ def main(argv=None) -> int:
     m.set_defaults(fn=_cmd_merge)
     sh = sub.add_parser("show", help="summary, pass/fail counts per requirement, worst margins")
     sh.add_argument("dir")
-    sh.add_argument("--worst", type=int, default=10, help="how many worst margins (default 10)")
+    sh.add_argument("--worst", type=_positive, default=10, help="how many worst margins (default 10)")
     sh.set_defaults(fn=_cmd_show)
     df = sub.add_parser("diff", help="compare two runs: verdict flips, eroded margins, new errors, wall time")
     df.add_argument("old")
     df.add_argument("new")
-    df.add_argument("--tol", type=float, default=0.25,
+    df.add_argument("--tol", type=_finite, default=0.25,
                     help="flag a passing margin that shrank by more than this fraction (default 0.25)")
-    df.add_argument("--abs-tol", type=float, default=0.0, help="... and by more than this, in its unit")
+    df.add_argument("--abs-tol", type=_finite, default=0.0, help="... and by more than this, in its unit")
     df.set_defaults(fn=_cmd_diff)
     fz = sub.add_parser("fuzz", help="search fault scenarios that violate the campaign's requirements")
     fz.add_argument("campaign", help="campaign TOML file: its scenarios are the operating points to fault")

@@ -32,6 +32,7 @@ from .devices import batch_sharding, pick_devices, replicated, return_free_memor
 from .ecs import ReferenceECS
 from .ecs.protocol import ControllerError, check_protocol, is_fusable
 from .host_adapter import HostAdapter
+from .limits import timing
 from .packing import Bundle, Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
@@ -513,13 +514,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
         raise ScenarioError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     if _dtype_name(dtype) not in DTYPES:
         raise ScenarioError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
-    n_ecs = round(ecs_period_s / dt_s)
-    if n_ecs < 1 or not math.isclose(n_ecs * dt_s, ecs_period_s, rel_tol=1e-9):
-        raise ScenarioError(f"ecs_period_s: must be a whole number of plant steps ({dt_s} s), got {ecs_period_s}")
-    per_record = round(1.0 / (record_hz * ecs_period_s)) if record_hz > 0 else 0
-    if per_record < 1 or not math.isclose(per_record * ecs_period_s * record_hz, 1.0, rel_tol=1e-6):
-        raise ScenarioError(f"record_hz: the record period must be a whole number of ECS periods "
-                            f"({ecs_period_s} s), got {record_hz} Hz")
+    try:
+        n_ecs, per_record = timing(dt_s, ecs_period_s, record_hz)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     try:
         devs = pick_devices(devices)
     except ValueError as e:

@@ -158,6 +158,19 @@ class Requirement:
         """Whether `name` matches one of the `xfail` patterns."""
         return any(fnmatchcase(name, p) for p in self.xfail)
 
+    def anchor_s(self, scenario) -> float | None:
+        """When this requirement's anchor can first occur in `scenario` (an es.Scenario):
+        0 for the start (and for an event, which only the run can tell), the first onset of
+        a matching fault, or None where the scenario has no such fault."""
+        what, arg = _parse_after(self.after)
+        if what == "fault_class":
+            times = [f.t_on_s for f in scenario.faults if type(f).__name__ == arg]
+        elif what == "fault":
+            times = [f.t_on_s for f in scenario.faults]
+        else:
+            return 0.0
+        return min(times) if times else None
+
     def unit(self) -> str:
         """The signal's unit from the last _suffix of its name (cylinder indices and
         wildcards skipped: p_cyl_bar_* -> bar); "s" for event kinds; "" if unknown."""
@@ -418,18 +431,29 @@ class _Signals:
 
     @staticmethod
     def _cycle_speed(table: _Grouped) -> np.ndarray:
-        """Mean speed of each revolution, 60 / (its end - the previous end), per scenario;
-        the first revolution takes the second's value (it has no start on record). The
-        instantaneous speed_rpm swings with every firing; this is what a test means by
-        "the speed" (what a tachometer averaging over a revolution shows)."""
+        """`revolution_speed` per scenario."""
         t = np.asarray(table.column("t_s"), float)
+        cycle = np.asarray(table.column("cycle"), float) if "cycle" in table.df.columns else None
         out = np.full(t.shape, np.nan)
         for rows in table.rows.values():
-            d = np.diff(t[rows])
-            if d.size:
-                v = np.where(d > 0, 60.0 / np.where(d > 0, d, 1.0), np.nan)
-                out[rows] = np.r_[v[0], v]
+            out[rows] = revolution_speed(t[rows], None if cycle is None else cycle[rows])
         return out
+
+
+def revolution_speed(t_s, cycle=None) -> np.ndarray:
+    """Mean speed of each revolution (rpm) from the times its cycle ended: revolutions
+    counted by the cycle numbers over the time between rows, 60 (n_i - n_(i-1)) /
+    (t_i - t_(i-1)), so a row that is missing cannot halve it (without `cycle`: one
+    revolution a row). The first row takes the second's value (it has no start on record).
+    The instantaneous speed_rpm swings with every firing; this is what a test means by "the
+    speed" (what a tachometer averaging over a revolution shows)."""
+    t = np.asarray(t_s, float)
+    d = np.diff(t)
+    if not d.size:
+        return np.full(t.shape, np.nan)
+    n = np.diff(np.asarray(cycle, float)) if cycle is not None else np.ones_like(d)
+    v = np.where(d > 0, 60.0 * n / np.where(d > 0, d, 1.0), np.nan)
+    return np.r_[v[0], v]
 
 
 class _Events:

@@ -91,6 +91,43 @@ class _Tables:
         return out
 
 
+class RunError(ValueError):
+    """Bad usage of a results directory, or one that cannot be read or written (exit 2):
+    one line naming the file."""
+
+
+def read_json(path) -> dict:
+    """A results directory's JSON file (manifest, run.json, done.json), or a RunError
+    naming it: missing, unreadable, or not a JSON object (a truncated write)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise RunError(f"{path}: corrupt or unreadable ({_first_line(e)})") from None
+    if not isinstance(data, dict):
+        raise RunError(f"{path}: corrupt (not a JSON object)")
+    return data
+
+
+def read_parquet(path, **kw) -> pd.DataFrame:
+    """A results directory's Parquet file (pandas) or dataset (a directory: pyarrow's
+    dataset, read whole), or a RunError naming it."""
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"{path}: missing")
+    try:
+        return pq.read_table(path, **kw).to_pandas() if path.is_dir() else pd.read_parquet(path, **kw)
+    except (OSError, pa.ArrowException, ValueError) as e:
+        raise RunError(f"{path}: corrupt or unreadable Parquet ({_first_line(e)})") from None
+
+
+def _first_line(e) -> str:
+    text = str(e).strip()
+    return (text.splitlines()[0][:160] if text else type(e).__name__)
+
+
 def _write_atomic(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_bytes(data)
@@ -240,7 +277,7 @@ class RecordSink:
 
 def _read_timeseries(path: Path, names) -> pd.DataFrame:
     """The Parquet dataset in scenario order, then time (parts are written chunk by chunk)."""
-    df = pq.read_table(path).to_pandas()
+    df = read_parquet(path)
     order = pd.Categorical(df.scenario, categories=list(names), ordered=True)
     return df.assign(_o=order).sort_values(["_o", "t_s"], kind="stable").drop(columns="_o").reset_index(drop=True)
 
@@ -401,7 +438,7 @@ class StoredResults(_Tables):
         m = self.path / "manifest.json"
         if not m.is_file():
             raise FileNotFoundError(f"{self.path}: not a complete results directory (no manifest.json)")
-        self._manifest = json.loads(m.read_text())
+        self._manifest = read_json(m)
 
     def manifest(self) -> dict:
         return dict(self._manifest)
@@ -409,7 +446,7 @@ class StoredResults(_Tables):
     def _table(self, name):
         if name == "timeseries":
             return _read_timeseries(self.path / "timeseries", list(self.scenarios().scenario))
-        return pd.read_parquet(self.path / f"{name}.parquet")
+        return read_parquet(self.path / f"{name}.parquet")
 
 
 def open_results(path) -> StoredResults:

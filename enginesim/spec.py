@@ -34,7 +34,7 @@ class EngineInfo:
     name: str = _num("")
     description: str = _num("")
     fuel: str = _num("", choices=("diesel", "dual-fuel"))
-    rated_power_kw: float = _num("kW", 0, open_lo=True)
+    rated_power_kw: float = _num("kW", 0, 150_000, open_lo=True)
     rated_speed_rpm: float = _num("rpm", 0, 250, open_lo=True)
 
 
@@ -43,7 +43,7 @@ class Geometry:
     cylinders: int = _num("", 3, 14)
     bore_mm: float = _num("mm", 0, 1200, open_lo=True)
     stroke_mm: float = _num("mm", 0, 4000, open_lo=True)
-    conrod_mm: float = _num("mm", 0, open_lo=True)
+    conrod_mm: float = _num("mm", 0, 20_000, open_lo=True)
     compression_ratio: float = _num("", 1, 30, open_lo=True)
     # TDC angle of each cylinder (1-based order), cylinder 1 at 0.
     firing_angles_deg: tuple[float, ...] = _num("deg", 0, 360, length="geometry.cylinders")
@@ -53,14 +53,14 @@ class Geometry:
 class ScavengePorts:
     # Ports open when the piston crown passes below them; closing is symmetric about BDC.
     open_deg: float = _num("deg", 90, 180, open_lo=True)
-    effective_width_mm: float = _num("mm", 0, open_lo=True)   # sum of port widths
+    effective_width_mm: float = _num("mm", 0, 20_000, open_lo=True)   # sum of port widths
     flow_coefficient: float = _num("", 0, 1, open_lo=True)
 
 
 @dataclass(frozen=True)
 class ExhaustValve:
-    diameter_mm: float = _num("mm", 0, open_lo=True)
-    max_lift_mm: float = _num("mm", 0, open_lo=True)
+    diameter_mm: float = _num("mm", 0, 2_000, open_lo=True)
+    max_lift_mm: float = _num("mm", 0, 1_000, open_lo=True)
     flow_coefficient: float = _num("", 0, 1, open_lo=True)
     opening_time_ms: float = _num("ms", 0, 500, open_lo=True)   # 0 -> full lift
     closing_time_ms: float = _num("ms", 0, 500, open_lo=True)   # full lift -> 0
@@ -70,7 +70,7 @@ class ExhaustValve:
 
 @dataclass(frozen=True)
 class StartAir:
-    valve_diameter_mm: float = _num("mm", 0, open_lo=True)
+    valve_diameter_mm: float = _num("mm", 0, 2_000, open_lo=True)
     flow_coefficient: float = _num("", 0, 1, open_lo=True)
     supply_pressure_bar: float = _num("bar", 1, 60)
     supply_temperature_c: float = _num("degC", -20, 100)
@@ -82,7 +82,7 @@ class StartAir:
 class GasProperties:
     # The paper (sec. "Simplified Thermodynamics") keeps c_v and kappa constant.
     kappa: float = _num("", 1, 1.67, open_lo=True)
-    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, open_lo=True)
+    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, 5_000, open_lo=True)
     # Above this downstream/upstream pressure ratio the nozzle flow is linearised so its
     # slope stays finite as the ratio tends to 1 (no step-to-step chatter).
     linear_flow_pressure_ratio: float = _num("", 0.8, 0.999)
@@ -99,12 +99,12 @@ class Combustion:
 @dataclass(frozen=True)
 class Rail:
     """A common rail (paper sec. "Fuel oil system"): constant volume, fluid bulk modulus."""
-    volume_l: float = _num("l", 0, open_lo=True)
-    bulk_modulus_bar: float = _num("bar", 0, open_lo=True)
+    volume_l: float = _num("l", 0, 100_000, open_lo=True)
+    bulk_modulus_bar: float = _num("bar", 0, 100_000, open_lo=True)
     fuel_density_kg_per_m3: float = _num("kg/m3", 500, 1200)
     feed_p_bar: float = _num("bar", 0, 50)           # booster pump; the rail never falls below
     relief_set_bar: float = _num("bar", 0, 3000, open_lo=True)
-    relief_gain_l_per_s_bar: float = _num("l/(s bar)", 0, open_lo=True)
+    relief_gain_l_per_s_bar: float = _num("l/(s bar)", 0, 1_000, open_lo=True)
     nominal_p_bar: float = _num("bar", 0, 3000, open_lo=True)   # initial value, running start
 
 
@@ -114,8 +114,8 @@ class Pumps:
     (paper figs. 7-8). V_max is the geometric delivery of one pump at rated pump speed."""
     count: int = _num("", 1, 12)
     plungers: int = _num("", 1, 12)
-    plunger_diameter_mm: float = _num("mm", 0, open_lo=True)
-    effective_stroke_mm: float = _num("mm", 0, open_lo=True)
+    plunger_diameter_mm: float = _num("mm", 0, 2_000, open_lo=True)
+    effective_stroke_mm: float = _num("mm", 0, 1_000, open_lo=True)
     strokes_per_rev: float = _num("", 0, 20, open_lo=True)   # per plunger and crank revolution
     speed_coefficient: float = _num("", 0, 1.5, open_lo=True)    # V(speed) = c n_rel V_max
     fcv_coefficients: tuple[float, ...] = _num("", -1, 1)         # V(FCV) = (a x^2 + b x) V_max
@@ -125,7 +125,7 @@ class Pumps:
 @dataclass(frozen=True)
 class ElectricPump:
     """The pilot-fuel pump: electrically driven, so FCV law only (no speed dependence)."""
-    vmax_l_per_min: float = _num("l/min", 0, open_lo=True)
+    vmax_l_per_min: float = _num("l/min", 0, 10_000, open_lo=True)
     speed_coefficient: float = _num("", 0, 1.5, open_lo=True)
     fcv_coefficients: tuple[float, ...] = _num("", -1, 1)
     fcv_pct_per_unit: float = _num("%", 0, 100, open_lo=True)
@@ -158,14 +158,14 @@ class PilotSystem:
 class GasAdmission:
     """Gas valve unit (emulated) feeding one gas admission valve per cylinder."""
     lhv_mj_per_kg: float = _num("MJ/kg", 0, 100, open_lo=True)
-    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, open_lo=True)
+    gas_constant_j_per_kg_k: float = _num("J/(kg K)", 0, 5_000, open_lo=True)
     supply_temperature_c: float = _num("degC", -50, 100)
     max_supply_p_bar: float = _num("bar", 1, 20)
     nominal_p_bar: float = _num("bar", 1, 20)           # GVU setpoint until the ECS sets one
-    ramp_bar_per_s: float = _num("bar/s", 0, open_lo=True)
-    vent_bar_per_s: float = _num("bar/s", 0, open_lo=True)   # after shut-off or trip
-    purge_flush_s: float = _num("s", 0, open_lo=True)        # inert gas flushed out after
-    valve_diameter_mm: float = _num("mm", 0, open_lo=True)
+    ramp_bar_per_s: float = _num("bar/s", 0, 10_000, open_lo=True)
+    vent_bar_per_s: float = _num("bar/s", 0, 10_000, open_lo=True)   # after shut-off or trip
+    purge_flush_s: float = _num("s", 0, 3_600, open_lo=True)        # inert gas flushed out after
+    valve_diameter_mm: float = _num("mm", 0, 2_000, open_lo=True)
     flow_coefficient: float = _num("", 0, 1, open_lo=True)
     opening_time_ms: float = _num("ms", 0, 200, open_lo=True)
     closing_time_ms: float = _num("ms", 0, 200, open_lo=True)
@@ -181,7 +181,7 @@ class Characteristic:
     first-order lag, then a rate limit (0 = none). Each is changeable per scenario."""
     dead_time_ms: float = _num("ms", 0, 1000)
     lag_ms: float = _num("ms", 0, 600000)
-    rate_per_s: float = _num("unit/s", 0)
+    rate_per_s: float = _num("unit/s", 0, 1e9)
 
 
 @dataclass(frozen=True)
@@ -215,14 +215,14 @@ class Sensor:
     A per-cylinder signal makes one sensor per cylinder, named `<name>_<i>`."""
     name: str = _num("")
     signal: str = _num("", choices=SIGNALS_ENGINE + SIGNALS_CYLINDER)
-    lo: float = _num("")
-    hi: float = _num("")
-    noise: float = _num("", 0)          # standard deviation, in the signal's unit
+    lo: float = _num("", -1e6, 1e6)
+    hi: float = _num("", -1e6, 1e6)
+    noise: float = _num("", 0, 1e6)     # standard deviation, in the signal's unit
 
 
 @dataclass(frozen=True)
 class Mechanics:
-    inertia_kg_m2: float = _num("kg m2", 0, open_lo=True)   # engine + shafting + propeller
+    inertia_kg_m2: float = _num("kg m2", 0, 1e8, open_lo=True)   # engine + shafting + propeller
     friction_mep_bar: float = _num("bar", 0, 10)
     friction_mep_standstill_bar: float = _num("bar", 0, 10)
 

@@ -14,6 +14,7 @@ import pandas as pd
 
 from .controllers import differences, same_controller
 from .requirements import FAILING
+from .results import read_json, read_parquet
 from .runner import RunError, counts, worst
 
 
@@ -22,8 +23,7 @@ def _load(path):
     for name in ("manifest.json", "verdicts.parquet", "scenarios.parquet"):
         if not (p / name).is_file():
             raise RunError(f"{p}: not a judged results directory (no {name})")
-    return (json.loads((p / "manifest.json").read_text()), pd.read_parquet(p / "scenarios.parquet"),
-            pd.read_parquet(p / "verdicts.parquet"))
+    return read_json(p / "manifest.json"), read_parquet(p / "scenarios.parquet"), read_parquet(p / "verdicts.parquet")
 
 
 def _num(x, unit=""):

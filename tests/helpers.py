@@ -58,3 +58,21 @@ class Wrapping:
 
     def status(self, state):
         return self.inner.status(state)
+
+
+def results_tables(out):
+    """A results directory's tables, as two runs of the same scenarios must give them: the
+    wall time left out, the timeseries in (scenario, t_s) order."""
+    import pandas as pd
+    t = {n: pd.read_parquet(out / f"{n}.parquet") for n in ("scenarios", "cycles", "events", "verdicts")}
+    t["scenarios"] = t["scenarios"].drop(columns=["wall_s"])
+    ts = pd.read_parquet(out / "timeseries")
+    t["timeseries"] = ts.sort_values(["scenario", "t_s"], kind="stable").reset_index(drop=True)
+    return t
+
+
+def assert_same_results(a, b):
+    import pandas as pd
+    ta, tb = results_tables(a), results_tables(b)
+    for name in ta:
+        pd.testing.assert_frame_equal(ta[name], tb[name], check_dtype=True, obj=name)

@@ -14,6 +14,7 @@ distributed = pytest.importorskip("distributed")
 from enginesim.campaign import parse_campaign  # noqa: E402
 from enginesim import runner  # noqa: E402
 from enginesim.runner import run_campaign  # noqa: E402
+from helpers import assert_same_results  # noqa: E402
 
 CAMPAIGN = parse_campaign("""
 [campaign]
@@ -58,25 +59,13 @@ def cluster():
         yield cl, client
 
 
-def _tables(out):
-    t = {n: pd.read_parquet(out / f"{n}.parquet") for n in ("scenarios", "cycles", "events", "verdicts")}
-    t["scenarios"] = t["scenarios"].drop(columns=["wall_s"])
-    ts = pd.read_parquet(out / "timeseries")
-    t["timeseries"] = ts.sort_values(["scenario", "t_s"], kind="stable").reset_index(drop=True)
-    return t
-
-
-def _assert_same(a, b):
-    ta, tb = _tables(a), _tables(b)
-    for name in ta:
-        pd.testing.assert_frame_equal(ta[name], tb[name], check_dtype=True, obj=name)
 
 
 def test_cluster_run_equals_one_machine(cluster, reference, tmp_path):
     _, client = cluster
     outcome = run_campaign(CAMPAIGN, tmp_path / "c", batch=BATCH, client=client)
     assert outcome.code == 0
-    _assert_same(tmp_path / "c", reference)
+    assert_same_results(tmp_path / "c", reference)
 
 
 def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(cluster, reference, tmp_path):
@@ -106,7 +95,7 @@ def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(cluster, referen
     t.join()
     assert killed.get("keys"), "no worker was killed mid-shard"
     assert outcome.code == 0
-    _assert_same(tmp_path / "k", reference)     # every scenario there, once, with the same results
+    assert_same_results(tmp_path / "k", reference)     # every scenario there, once, with the same results
     parts = sorted(p.name for p in (tmp_path / "k" / "timeseries").glob("*.parquet"))
     assert len(parts) == len(set(parts)) and len(parts) == len(list((reference / "timeseries").glob("*.parquet")))
 
@@ -155,7 +144,7 @@ def test_resume_after_a_client_crash_skips_finished_shards(cluster, reference, t
     outcome = run_campaign(CAMPAIGN, tmp_path / "r", batch=BATCH, client=client, resume=True, on_batch=again.append)
     assert outcome.code == 0
     assert not set(again) & done_before and len(again) == 6 - len(done_before)
-    _assert_same(tmp_path / "r", reference)
+    assert_same_results(tmp_path / "r", reference)
 
 
 def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
@@ -196,7 +185,7 @@ def test_workers_build_a_controller_from_an_entry_beside_the_campaign_file(clust
     local = run_campaign(f, tmp_path / "local", batch=BATCH)
     on_cluster = run_campaign(f, tmp_path / "cluster", batch=BATCH, client=client)
     assert local.code == on_cluster.code == 0
-    _assert_same(tmp_path / "cluster", tmp_path / "local")
+    assert_same_results(tmp_path / "cluster", tmp_path / "local")
     pids = set(client.run(os.getpid).values())
     imported = client.run(lambda: __import__("sys").modules.get("cluster_ecs") is not None)
     assert any(imported.values()) and os.getpid() not in pids

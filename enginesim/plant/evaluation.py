@@ -11,9 +11,14 @@ from .state import CycleEval
 
 
 def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, fuel, heat,
-                 exh_out, exh_t) -> CycleEval:
+                 exh_out, exh_t, local1=None) -> CycleEval:
     """Accumulate one step; latch and restart when a cylinder passes its BDC.
-    p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel, heat: (C, 3)."""
+    p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel, heat: (C, 3).
+    local1: each cylinder's angle after the step as the next step's local0 will be
+    computed (from the wrapped crank the state keeps), so that a BDC crossing is found in
+    exactly one step: taken as local0 + dphi, it could round to just before BDC in one
+    step and just after it in the next, and count the cycle twice (a lost revolution row,
+    found in the nightly run on one machine and not on another)."""
     work = ce.work + 0.5 * (ce.p_prev + p1) * (v1 - v0)            # trapezoidal p dV
     angle = wrap(local0 + dphi + jnp.pi) - jnp.pi
     higher = p1 > ce.pmax
@@ -22,7 +27,7 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
     fuel_acc, heat_acc = ce.fuel + fuel, ce.heat + heat
     exh_m, exh_mt = ce.exh_m + exh_out, ce.exh_mt + exh_out * exh_t
     rel0 = wrap(local0 - jnp.pi)
-    rel1 = wrap(local0 + dphi - jnp.pi)
+    rel1 = wrap((local0 + dphi if local1 is None else local1) - jnp.pi)
     done = (dphi > 0.0) & (rel1 < rel0)
     # The first BDC after the start only starts counting: that cycle began mid-way.
     latch = done & (ce.cycles >= 0)

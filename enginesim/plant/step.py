@@ -221,7 +221,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     p_meas = take(sensed, params.p_cyl_sensor) * BAR
     heat_j = 0.5 * (state.heat_rate + heat1) * dt
     cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi, fuel_kg, heat_j,
-                         jnp.maximum(-flows[1], 0.0) * dt, state.temp)
+                         jnp.maximum(-flows[1], 0.0) * dt, state.temp, local1=crank - params.tdc_angle)
 
     # the next step's look-ups, set on the new state
     return prime(params, scen, PlantState(

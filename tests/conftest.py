@@ -21,6 +21,20 @@ PROFILE = os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci")
 settings.load_profile(PROFILE)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def no_persistent_cache_in_this_process(tmp_path_factory):
+    """The CLI and run_campaign turn on JAX's persistent compilation cache. In this one
+    long-lived process (hundreds of programs) jaxlib 0.10 segfaulted serializing one of them
+    (tests/test_simulate.py, after the nightly campaign ran in-process), so this process
+    compiles without it; the CLI subprocesses the tests start share a session cache."""
+    from enginesim import devices
+    os.environ["ENGINESIM_CACHE_DIR"] = str(tmp_path_factory.mktemp("xla_cache"))
+    saved = devices.enable_compilation_cache
+    devices.enable_compilation_cache = lambda path=None: None
+    yield
+    devices.enable_compilation_cache = saved
+
+
 @pytest.fixture(scope="session")
 def x62():
     return es.load_engine("x62df")

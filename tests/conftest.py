@@ -1,5 +1,6 @@
 import os
 
+import jax
 import jax.numpy as jnp
 import pytest
 from hypothesis import settings
@@ -22,17 +23,22 @@ settings.load_profile(PROFILE)
 
 
 @pytest.fixture(scope="session", autouse=True)
-def no_persistent_cache_in_this_process(tmp_path_factory):
-    """The CLI and run_campaign turn on JAX's persistent compilation cache. In this one
-    long-lived process (hundreds of programs) jaxlib 0.10 segfaulted serializing one of them
-    (tests/test_simulate.py, after the nightly campaign ran in-process), so this process
-    compiles without it; the CLI subprocesses the tests start share a session cache."""
-    from enginesim import devices
+def session_compilation_cache(tmp_path_factory):
+    """One persistent compilation cache for this session, shared by the pytest process (once
+    a test runs the CLI or a campaign in-process) and the CLI subprocesses the tests start;
+    not the user's ~/.cache."""
     os.environ["ENGINESIM_CACHE_DIR"] = str(tmp_path_factory.mktemp("xla_cache"))
-    saved = devices.enable_compilation_cache
-    devices.enable_compilation_cache = lambda path=None: None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def release_compiled_programs():
+    """After each test module, JAX's in-memory caches are cleared. Every compiled program
+    keeps about three memory mappings (its code); the whole suite in one process compiled
+    enough of them to reach vm.max_map_count (65530), and XLA then segfaulted in the next
+    compile (CI exit 139 in test_simulate, 20k+ mappings at a quarter of the suite).
+    Recompiles after a clear load from the session's persistent cache."""
     yield
-    devices.enable_compilation_cache = saved
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")

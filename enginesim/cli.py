@@ -200,14 +200,13 @@ def _cmd_report(args) -> int:
     from pathlib import Path
 
     from .report import write
+    from .results import existing_parent
     from .runner import RunError
     if args.out:
         out = Path(args.out)
         if out.is_dir():
             raise RunError(f"{out}: is a directory; --out names the HTML file to write")
-        up = out.parent
-        while not up.exists():
-            up = up.parent
+        up = existing_parent(out.parent)
         if not up.is_dir() or not os.access(up, os.W_OK):
             raise RunError(f"{out}: cannot be written ({up} is {'a file' if not up.is_dir() else 'not writable'})")
     print(write(args.dir, args.out))

@@ -96,6 +96,15 @@ class RunError(ValueError):
     one line naming the file."""
 
 
+def existing_parent(path) -> Path:
+    """The path itself if it exists, else its nearest existing ancestor (what a directory
+    about to be made will be made in: its free space, its permissions)."""
+    up = Path(path)
+    while not up.exists():
+        up = up.parent
+    return up
+
+
 def read_json(path) -> dict:
     """A results directory's JSON file (manifest, run.json, done.json), or a RunError
     naming it: missing, unreadable, or not a JSON object (a truncated write)."""

@@ -39,7 +39,8 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from .catalog import load_engine
 from .ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
-from .results import RunError, _git_revision, _versions, _write_atomic, _write_parquet, read_json, read_parquet
+from .results import (RunError, _git_revision, _versions, _write_atomic, _write_parquet, existing_parent, read_json,
+                      read_parquet)
 from .scenario import BatchShape
 
 TABLES = ("scenarios", "cycles", "events", "crank")
@@ -259,9 +260,7 @@ def check_out(out: Path, resume: bool) -> None:
     (RunError, one line, before anything is written)."""
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: is a file, not a directory; choose a directory for the results")
-    up = out
-    while not up.exists():
-        up = up.parent
+    up = existing_parent(out)
     if not up.is_dir():
         raise RunError(f"{out}: lies under {up}, a file; choose a directory for the results")
     if not os.access(up, os.W_OK | os.X_OK):
@@ -274,11 +273,9 @@ def check_work(campaign: Campaign, entries, specs, out: Path, force: bool) -> No
     """The run's size against the limits (`limits`): scenarios, scenario-steps and the
     results' size need `force` beyond them; results larger than the free disk space are
     refused (with `force` too: they could not be written)."""
-    s = campaign.settings
     n = len(entries)
-    steps = sum(e.scenario.duration_s for e in entries) / s.dt_s
-    size = sum(limits.output_bytes(1, e.scenario.duration_s, s.record_hz, 16 + 5 * specs[e.engine].n_cyl,
-                                   specs[e.engine].n_cyl, specs[e.engine].engine.rated_speed_rpm) for e in entries)
+    steps = sum(e.scenario.duration_s for e in entries) / campaign.settings.dt_s
+    size = _results_bytes(campaign, entries, specs)
     over = [what for what, big in ((f"{n:,} scenarios (limit {limits.MAX_SCENARIOS:,})", n > limits.MAX_SCENARIOS),
                                    (f"{steps:.3g} scenario-steps (limit {limits.MAX_STEPS:.3g})", steps > limits.MAX_STEPS),
                                    (f"about {size / 1e9:.3g} GB of results (limit {limits.MAX_OUTPUT_BYTES / 1e9:.3g} GB)",
@@ -286,12 +283,16 @@ def check_work(campaign: Campaign, entries, specs, out: Path, force: bool) -> No
     if over and not force:
         raise RunError(f"{campaign.source}: {'; '.join(over)}: pass --force to run it anyway "
                        f"(limits: docs/campaign-format.md)")
-    up = out
-    while not up.exists():
-        up = up.parent
-    free = shutil.disk_usage(up).free
+    free = shutil.disk_usage(existing_parent(out)).free
     if size > free:
         raise RunError(f"{out}: the results need about {size / 1e6:,.0f} MB, {free / 1e6:,.0f} MB are free")
+
+
+def _results_bytes(campaign: Campaign, entries, specs) -> float:
+    """`limits.output_bytes` summed over the entries, each with its engine's columns."""
+    hz = campaign.settings.record_hz
+    return sum(limits.output_bytes(1, e.scenario.duration_s, hz, 16 + 5 * specs[e.engine].n_cyl, specs[e.engine].n_cyl,
+                                   specs[e.engine].engine.rated_speed_rpm) for e in entries)
 
 
 def _cannot_write(e: OSError) -> bool:
@@ -305,13 +306,8 @@ def write_failure(e: OSError, out: Path, campaign, entries, specs) -> Exception:
         return e
     full = e.errno != errno.EROFS
     path = e.filename or out
-    up = Path(out)
-    while not up.exists():
-        up = up.parent
-    free = shutil.disk_usage(up).free
-    s = campaign.settings
-    size = sum(limits.output_bytes(1, x.scenario.duration_s, s.record_hz, 16 + 5 * specs[x.engine].n_cyl,
-                                   specs[x.engine].n_cyl, specs[x.engine].engine.rated_speed_rpm) for x in entries)
+    free = shutil.disk_usage(existing_parent(out)).free
+    size = _results_bytes(campaign, entries, specs)
     why = "no space left on the device" if full else "the file system is read-only"
     return RunError(f"{path}: cannot write the results ({why}; {free / 1e6:,.1f} MB free, the run needs about "
                     f"{size / 1e6:,.1f} MB): free space, then run again with --resume")
@@ -365,9 +361,7 @@ def locked(out: Path):
 def _check_workers(client, out: Path) -> None:
     """Every Dask worker sees and can write the results directory's nearest existing
     folder (a shared file system), or one RunError line."""
-    up = out
-    while not up.exists():
-        up = up.parent
+    up = existing_parent(out)
     try:
         seen = client.run(lambda p: os.path.isdir(p) and os.access(p, os.W_OK), str(up))
     except Exception as e:  # noqa: BLE001 - the cluster's own error, in one line
@@ -382,9 +376,7 @@ def _prepare(out: Path, run_info, resume, campaign):
     """A new directory, or (resume) one of the same campaign and shard; stale parts of a
     killed batch removed."""
     marker = out / "run.json"
-    if resume:
-        if not marker.is_file():
-            raise RunError(f"{out}: nothing to resume (no run.json); run without --resume")
+    if resume:              # (check_out has made sure there is a run.json)
         old = read_json(marker)
         for k, what in (("campaign_hash", "the campaign file"), ("shard", "the shard"), ("only", "--only"),
                         ("mode", "the mode"), ("dtype", "the dtype"), ("engine_files", "an engine file"),
@@ -636,18 +628,15 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None, lock: boo
     judged nothing (every verdict skipped) exits 1: a green night must have checked
     something. `lock`: take the directory's lock (a caller that holds it passes False)."""
     out = Path(out)
+    if manifest is None and not (out / "manifest.json").is_file():
+        raise RunError(f"{out}: not a complete results directory (no manifest.json)")
     if lock:
-        if not (out / "manifest.json").is_file() and manifest is None:
-            raise RunError(f"{out}: not a complete results directory (no manifest.json)")
         with locked(out):
             return judge_dir(out, campaign, manifest=manifest, lock=False)
     from .junit import write_junit
     from .results import _read_timeseries
     if manifest is None:
-        m = out / "manifest.json"
-        if not m.is_file():
-            raise RunError(f"{out}: not a complete results directory (no manifest.json)")
-        manifest = read_json(m)
+        manifest = read_json(out / "manifest.json")
     if campaign is None:
         src = out / "campaign.toml"
         if not src.is_file():

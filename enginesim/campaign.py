@@ -14,7 +14,6 @@ import math
 import re
 import string
 import tomllib
-import types
 import typing
 from dataclasses import dataclass
 from fnmatch import fnmatchcase
@@ -28,6 +27,7 @@ from .ecs.reference import ECSSettings
 from .requirements import Requirement, parse_requirement
 from .scenario import Command, Initial, Load, Scenario, ScenarioError
 from .spec import EngineFileError
+from .tomltypes import coerce, is_number
 
 MODES = ("auto", *driver.MODES)     # auto: fused for a fusable controller, host for any other
 DTYPES = ("float32", "float64")
@@ -115,49 +115,6 @@ class Campaign:
 
 # ------------------------------------------------------------------------------ typed fields
 
-def _coerce(value, hint, key):
-    """A TOML value as the dataclass field type `hint` (float, int, bool, str, optional,
-    tuple); ValueError("key: problem") otherwise."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None:
-            return None
-        errors = []
-        for a in (a for a in args if a is not type(None)):
-            try:
-                return _coerce(value, a, key)
-            except ValueError as e:
-                errors.append(str(e))
-        raise ValueError(errors[0])
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{key}: expected a number, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{key}: expected a string, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise ValueError(f"{key}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ValueError(f"{key}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if hint is typing.Any:
-        return value
-    raise TypeError(f"{key}: unsupported field type {hint!r}")  # pragma: no cover - a schema bug
-
-
 def _build(cls, table, key, *, skip=()):
     """cls(**table) with every field typed; unknown and missing keys named."""
     if not isinstance(table, dict):
@@ -170,7 +127,7 @@ def _build(cls, table, key, *, skip=()):
     for name, f in fields.items():
         if name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ValueError(f"{key}{'.' if key else ''}{name}: missing")
-    return cls(**{k: _coerce(v, hints[k], f"{key}{'.' if key else ''}{k}") for k, v in table.items()})
+    return cls(**{k: coerce(v, hints[k], f"{key}{'.' if key else ''}{k}") for k, v in table.items()})
 
 
 def _fault(table, key):
@@ -188,7 +145,7 @@ def _fault(table, key):
         for k in ("t_on_s", "t_off_s"):
             if k not in rest:
                 raise ValueError(f"{key}.{k}: missing")
-        return cls(**{k: _coerce(v, float, f"{key}.{k}") for k, v in rest.items()})
+        return cls(**{k: coerce(v, float, f"{key}.{k}") for k, v in rest.items()})
     hints = typing.get_type_hints(cls)
     if isinstance(rest.get("index"), list):   # (cylinder, injector) pairs arrive as lists
         hints = {**hints, "index": tuple[int, ...]}
@@ -200,7 +157,7 @@ def _fault(table, key):
                if f.name not in rest and f.default is dataclasses.MISSING]
     if missing:
         raise ValueError(f"{key}.{missing[0]}: missing")
-    return cls(**{k: _coerce(v, hints[k], f"{key}.{k}") for k, v in rest.items()})
+    return cls(**{k: coerce(v, hints[k], f"{key}.{k}") for k, v in rest.items()})
 
 
 SCENARIO_KEYS = tuple(f.name for f in dataclasses.fields(Scenario)) + ("engine",)
@@ -216,21 +173,21 @@ def scenario_from_table(table: dict) -> tuple[Scenario, str | None]:
     for k in ("name", "duration_s"):
         if k not in table:
             raise ValueError(f"{k}: missing")
-    kw = {"name": _coerce(table["name"], str, "name"), "duration_s": _coerce(table["duration_s"], float, "duration_s")}
+    kw = {"name": coerce(table["name"], str, "name"), "duration_s": coerce(table["duration_s"], float, "duration_s")}
     if "initial" in table:
         kw["initial"] = _build(Initial, table["initial"], "initial")
     if "load" in table:
         kw["load"] = _build(Load, table["load"], "load")
     if "seed" in table:
-        kw["seed"] = _coerce(table["seed"], int, "seed")
+        kw["seed"] = coerce(table["seed"], int, "seed")
     if "tags" in table:
-        kw["tags"] = _coerce(table["tags"], tuple[str, ...], "tags")
+        kw["tags"] = coerce(table["tags"], tuple[str, ...], "tags")
     for k, make in (("commands", lambda t, key: _build(Command, t, key)), ("faults", _fault)):
         if k in table:
             if not isinstance(table[k], list):
                 raise ValueError(f"{k}: expected a list of tables, got {table[k]!r}")
             kw[k] = tuple(make(t, f"{k}[{i}]") for i, t in enumerate(table[k]))
-    engine = _coerce(table["engine"], str, "engine") if "engine" in table else None
+    engine = coerce(table["engine"], str, "engine") if "engine" in table else None
     return Scenario(**kw), engine
 
 
@@ -319,11 +276,11 @@ def _values(spec, key) -> list:
         extra = set(spec) - {"from", "to", "step"}
         if extra or len(spec) != 3:
             raise ValueError(f"{key}: a range is {{from, to, step}}, got keys {', '.join(spec)}")
-        lo, hi, step = (_coerce(spec[k], float, f"{key}.{k}") for k in ("from", "to", "step"))
+        lo, hi, step = (coerce(spec[k], float, f"{key}.{k}") for k in ("from", "to", "step"))
         if step <= 0 or hi < lo or (hi - lo) / step > 100_000:
             raise ValueError(f"{key}: need step > 0, to >= from and at most 100000 values")
         n = int(math.floor((hi - lo) / step + 1e-9)) + 1
-        ints = all(isinstance(spec[k], int) and not isinstance(spec[k], bool) for k in ("from", "to", "step"))
+        ints = all(isinstance(spec[k], int) and is_number(spec[k]) for k in ("from", "to", "step"))
         return [int(round(lo + i * step)) if ints else round(lo + i * step, 12) for i in range(n)]
     raise ValueError(f"{key}: expected a list of values or a {{from, to, step}} range, got {spec!r}")
 
@@ -356,7 +313,7 @@ def expand_sweep(table: dict) -> list[dict]:
         raise ValueError(f"expected a table, got {table!r}")
     if "name" not in table:
         raise ValueError("name: missing (a template such as start_{initial.crank_deg:03.0f})")
-    template = _coerce(table["name"], str, "name")
+    template = coerce(table["name"], str, "name")
     over = table.get("over")
     if not isinstance(over, dict) or not over:
         raise ValueError("over: missing or empty (a table of field path = values or {from, to, step})")

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import math
 import re
+import typing
 from dataclasses import dataclass, fields
 from fnmatch import fnmatchcase
 
@@ -56,6 +57,7 @@ import numpy as np
 import pandas as pd
 
 from . import limits
+from .tomltypes import coerce, is_number
 from .units import unit_of
 
 KINDS = ("always", "eventually", "recovers", "never", "event_within")
@@ -198,7 +200,7 @@ def _validate(r: Requirement) -> None:
         raise ValueError(f"kind: unknown kind {r.kind!r} (one of {', '.join(KINDS)})")
     for key in ("min", "max", "from_s", "to_s", "within_s", "hold_s"):
         v = getattr(r, key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+        if v is not None and not (is_number(v) and math.isfinite(v)):
             raise ValueError(f"{key}: expected a finite number, got {v!r}")
     for key in _UNUSED[r.kind]:
         default = 0.0 if key == "hold_s" else None
@@ -246,10 +248,6 @@ def _parse_after(after) -> tuple[str, str]:
     raise ValueError(f"after: expected start, fault, fault:<FaultClass> or event:<code pattern>, got {after!r}")
 
 
-_NUMBER_KEYS = ("min", "max", "from_s", "to_s", "within_s", "hold_s")
-_STRING_KEYS = ("name", "kind", "signal", "event", "after", "description", "xfail_reason")
-
-
 def parse_requirement(table: dict) -> Requirement:
     """A Requirement from a TOML table; ValueError "<key>: <problem>" on bad input."""
     if not isinstance(table, dict):
@@ -263,21 +261,18 @@ def parse_requirement(table: dict) -> Requirement:
     for key in ("name", "kind"):
         if key not in table:
             raise ValueError(f"{key}: missing")
+    hints = typing.get_type_hints(Requirement)
     args = {}
     for key, v in table.items():
-        if key in _STRING_KEYS and not isinstance(v, str):
-            raise ValueError(f"{key}: expected a string, got {v!r}")
-        if key in _NUMBER_KEYS:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ValueError(f"{key}: expected a number, got {v!r}")
-            v = float(v)
-        if key in ("scenarios", "tags", "xfail"):
+        if typing.get_origin(hints[key]) is tuple:      # patterns, tags: one or a list
             if isinstance(v, str):
-                v = (v,)
-            elif isinstance(v, list) and all(isinstance(p, str) for p in v):
-                v = tuple(v)
-            else:
-                raise ValueError(f"{key}: expected a string or a list of strings, got {v!r}")
+                v = [v]
+            try:
+                v = coerce(v, hints[key], key)
+            except ValueError:
+                raise ValueError(f"{key}: expected a string or a list of strings, got {v!r}") from None
+        else:
+            v = coerce(v, hints[key], key)
         args[key] = v
     return Requirement(**args)
 

@@ -18,6 +18,8 @@ import tomllib
 import typing
 from dataclasses import dataclass, field
 
+from .tomltypes import coerce
+
 
 class EngineFileError(ValueError):
     """A bad engine file. The message is one line: file, table.key and the problem."""
@@ -365,21 +367,13 @@ def _check_value(where: str, value, ftype, meta: dict):
         if not isinstance(value, list) or not value:
             raise ValueError(f"{where}: expected a non-empty list, got {value!r}")
         return tuple(_check_value(f"{where}[{i}]", v, elem, meta) for i, v in enumerate(value))
+    value = coerce(value, ftype, where)
     if ftype is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {value!r}")
         if meta["choices"] and value not in meta["choices"]:
             raise ValueError(f"{where}: must be one of {', '.join(meta['choices'])}, got {value!r}")
         return value
-    if ftype is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: expected an integer, got {value!r}")
-    elif ftype is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where}: expected a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"{where}: must be finite, got {value!r}")
+    if ftype is float and not math.isfinite(value):
+        raise ValueError(f"{where}: must be finite, got {value!r}")
     lo, hi, unit = meta["lo"], meta["hi"], meta["unit"]
     u = f" {unit}" if unit else ""
     if lo is not None and (value <= lo if meta["open_lo"] else value < lo):

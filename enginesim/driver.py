@@ -32,7 +32,7 @@ from .devices import batch_sharding, pick_devices, replicated, return_free_memor
 from .ecs import ReferenceECS
 from .ecs.protocol import ControllerError, check_protocol, is_fusable
 from .host_adapter import HostAdapter
-from .limits import timing
+from .limits import MAX_SPEED_FACTOR, max_revolutions, timing
 from .packing import Bundle, Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
@@ -667,8 +667,8 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
     bufs = tuple(np.full((b, n, width(sig)), np.nan, fdt) for n, sig in zip(layout.steps, layout.signals))
     hl = Health(failed=np.zeros((b,), bool), fail_step=np.zeros((b,), np.int32), fail_cmd=inputs,
                 cmd_bad=np.zeros((b,), np.int32))
-    # cycles a chunk can complete: up to 1.5x rated speed, with margin
-    n_slots = int(math.ceil(n_chunk * rec_dt * 1.5 * spec.engine.rated_speed_rpm / 60.0)) + 4
+    # cycles a chunk can complete, with margin
+    n_slots = int(math.ceil(max_revolutions(n_chunk * rec_dt, spec.engine.rated_speed_rpm))) + 4
     cyc = np.full((b, n_slots, spec.n_cyl, N_CYC), np.nan, fdt)
     cycles = CycleCollector(n_real, spec.n_cyl, n_slots, np.asarray(batch.state.cycle.cycles), dtype=fdt)
 
@@ -794,7 +794,7 @@ class CycleCollector:
     def take(self, ring, counts):
         ring, counts = np.asarray(ring)[:self.n_real], np.asarray(counts)[:self.n_real].astype(np.int64)
         if np.any(counts - self.counts > self.n_slots):
-            warnings.warn("more cycles in a chunk than the ring holds (speed above 1.5x rated); "
+            warnings.warn(f"more cycles in a chunk than the ring holds (speed above {MAX_SPEED_FACTOR}x rated); "
                           "the oldest are missing from cycles()", RuntimeWarning, stacklevel=3)
         lo = np.maximum(np.maximum(self.counts + 1, counts - self.n_slots + 1), 1)
         k = np.maximum(counts - lo + 1, 0).ravel()
@@ -831,7 +831,7 @@ class CycleCollector:
     def rows(self):
         """Per scenario: (cycle numbers (N,), values (N, C, 4)) of the complete cycles, with
         those still in the window behind one a cylinder never completed (cycles lost above
-        1.5x rated speed)."""
+        limits.MAX_SPEED_FACTOR x rated speed)."""
         out = []
         for b, blocks in enumerate(self.blocks):
             done = np.flatnonzero(np.all(np.isfinite(self.values[b, :, :, -1]), axis=1))

@@ -31,6 +31,13 @@ MAX_SCENARIOS = 20_000
 HARD_MAX_SCENARIOS = 200_000
 MAX_STEPS = 2e10              # scenario-steps: about 4 to 6 hours at 1-1.5 M/s on 2 cores
 MAX_OUTPUT_BYTES = 50e9
+MAX_SPEED_FACTOR = 1.5        # the fastest an engine turns in a run, x rated (overspeed trips at ~1.2)
+
+
+def max_revolutions(seconds: float, rated_rpm: float) -> float:
+    """The most revolutions an engine rated `rated_rpm` makes in `seconds`, at
+    MAX_SPEED_FACTOR x rated: what buffers of per-cycle values are sized for."""
+    return seconds * MAX_SPEED_FACTOR * rated_rpm / 60.0
 
 
 def timing(dt_s, ecs_period_s, record_hz) -> tuple[int, int]:
@@ -64,5 +71,5 @@ def output_bytes(n_scenarios: int, sim_s: float, record_hz: float, n_columns: in
     """An estimate of the results' size: the timeseries (every column 4 bytes, a record
     every 1 / record_hz, plus Parquet's overhead) and the cycles (a row per revolution)."""
     records = sim_s * record_hz
-    revolutions = sim_s * 1.5 * rated_rpm / 60.0
+    revolutions = max_revolutions(sim_s, rated_rpm)
     return 1.2 * (records * (n_columns + 2) * 4 + revolutions * (3 * n_cyl + 3) * 8) + n_scenarios * 2e3

@@ -37,6 +37,28 @@ class Failure:
     status: str = "failed"
 
 
+# the scenarios table: one row per scenario, how it was set up and how it ended
+SCENARIO_COLUMNS = ("scenario", "duration_s", "crank_deg", "speed_rpm", "seed", "n_faults", "tags", "status",
+                    "failed_t_s", "failed_stage", "failed_detail")
+
+
+def scenario_row(sc, failure: Failure | None = None) -> dict:
+    """The scenarios table's row (SCENARIO_COLUMNS) of es.Scenario `sc`; status "ok" unless
+    it has a `failure`."""
+    return {"scenario": sc.name, "duration_s": sc.duration_s, "crank_deg": sc.initial.crank_deg,
+            "speed_rpm": sc.initial.speed_rpm, "seed": sc.seed, "n_faults": len(sc.faults),
+            "tags": ",".join(sc.tags), "status": failure.status if failure else "ok",
+            "failed_t_s": failure.t_s if failure else math.nan, "failed_stage": failure.stage if failure else "",
+            "failed_detail": failure.detail if failure else ""}
+
+
+def manifest_common(dt_s: float, scenarios) -> dict:
+    """What every manifest.json holds (a simulate run's and a campaign's): complete, the
+    package versions and git revision, the plant step, and the scenarios' seeds and count."""
+    return {"complete": True, "versions": package_versions(), "git_revision": git_revision(), "dt_s": dt_s,
+            "seeds": {s.name: s.seed for s in scenarios}, "scenarios": len(scenarios)}
+
+
 class _Tables:
     """The table API shared by fresh and stored results."""
 
@@ -325,16 +347,8 @@ class Results(_Tables):
         return min(end, f.t_s) if f else end
 
     def _build_scenarios(self):
-        s = self.batch.scenarios
-        f = [self.failures.get(x.name) for x in s]
-        return pd.DataFrame({
-            "scenario": [x.name for x in s], "duration_s": [x.duration_s for x in s],
-            "crank_deg": [x.initial.crank_deg for x in s], "speed_rpm": [x.initial.speed_rpm for x in s],
-            "seed": [x.seed for x in s], "n_faults": [len(x.faults) for x in s],
-            "tags": [",".join(x.tags) for x in s],
-            "status": [x.status if x else "ok" for x in f],
-            "failed_t_s": [x.t_s if x else math.nan for x in f],
-            "failed_stage": [x.stage if x else "" for x in f], "failed_detail": [x.detail if x else "" for x in f]})
+        return pd.DataFrame([scenario_row(x, self.failures.get(x.name)) for x in self.batch.scenarios],
+                            columns=list(SCENARIO_COLUMNS))
 
     def _build_timeseries(self):
         return self.sink.timeseries()
@@ -409,11 +423,10 @@ class Results(_Tables):
         return pd.concat(frames, ignore_index=True)
 
     def manifest(self) -> dict:
-        return {"complete": True, "campaign": self.campaign, "engine": self.spec.name,
-                "engine_hash": self.spec.digest(), "versions": package_versions(), "git_revision": git_revision(),
-                "dt_s": self.dt_s, **self.run, "seeds": {s.name: s.seed for s in self.batch.scenarios},
-                "scenarios": len(self.names), "failed": sorted(self.failures),
-                "alarm_names": list(self.alarm_names), "windows": [dataclasses.asdict(w) for w, _ in self.windows]}
+        return {**manifest_common(self.dt_s, self.batch.scenarios), "campaign": self.campaign,
+                "engine": self.spec.name, "engine_hash": self.spec.digest(), **self.run,
+                "failed": sorted(self.failures), "alarm_names": list(self.alarm_names),
+                "windows": [dataclasses.asdict(w) for w, _ in self.windows]}
 
 
 def _signal_widths(spec) -> dict:

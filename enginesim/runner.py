@@ -39,8 +39,8 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from .catalog import load_engine
 from .ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
-from .results import (RunError, git_revision, package_versions, write_atomic, write_parquet, existing_parent, read_json,
-                      read_parquet)
+from .results import (SCENARIO_COLUMNS, Failure, RunError, existing_parent, git_revision, manifest_common, read_json,
+                      read_parquet, scenario_row, write_atomic, write_parquet)
 from .scenario import BatchShape
 from .jaxmode import entry
 
@@ -477,10 +477,7 @@ def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress, 
 
 
 def _error_row(sc, detail: str, stage: str = "crash") -> dict:
-    return {"scenario": sc.name, "duration_s": sc.duration_s, "crank_deg": sc.initial.crank_deg,
-            "speed_rpm": sc.initial.speed_rpm, "seed": sc.seed, "n_faults": len(sc.faults),
-            "tags": ",".join(sc.tags), "status": "error", "failed_t_s": 0.0, "failed_stage": stage,
-            "failed_detail": detail}
+    return scenario_row(sc, Failure(0.0, stage, detail, status="error"))
 
 
 def _one_by_one(spec, scenarios, out, key, kw):
@@ -574,9 +571,8 @@ def _error_batch(out: Path, key, group, spec, detail: str, retry: bool = False) 
 # ------------------------------------------------------------------------------ finishing
 
 # the columns of a table that has no rows (an empty shard, no crank window)
-EMPTY = {"scenarios": ["scenario", "duration_s", "crank_deg", "speed_rpm", "seed", "n_faults", "tags", "status",
-                       "failed_t_s", "failed_stage", "failed_detail", "engine", "engine_hash", "scenario_hash",
-                       "faults", "batch", "batch_size", "wall_s"],
+EMPTY = {"scenarios": [*SCENARIO_COLUMNS, "engine", "engine_hash", "scenario_hash", "faults", "batch", "batch_size",
+                       "wall_s"],
          "cycles": ["scenario", "cycle", "t_s"], "events": ["scenario", "t_s", "source", "code", "state", "detail"],
          "crank": ["scenario", "window", "step", "t_s"]}
 
@@ -613,13 +609,12 @@ def finalize(out: Path, campaign: Campaign, entries, run_info, lock: bool = True
 def _manifest(campaign, entries, run_info, done) -> dict:
     s = campaign.settings
     specs = {k: load_engine(k) for k in dict.fromkeys(e.engine for e in entries)}
-    return {"complete": True, "campaign": campaign.name, "campaign_file": campaign.source,
-            "campaign_hash": campaign.digest, "engines": {v.name: v.digest() for v in specs.values()},
-            "engine_hash": next(iter(specs.values())).digest() if specs else None, "versions": package_versions(),
-            "git_revision": git_revision(), "dt_s": s.dt_s, "ecs_period_s": s.ecs_period_s,
-            "record_hz": s.record_hz, "dtype": s.dtype, **run_info,
+    return {**manifest_common(s.dt_s, [e.scenario for e in entries]), "campaign": campaign.name,
+            "campaign_file": campaign.source, "campaign_hash": campaign.digest,
+            "engines": {v.name: v.digest() for v in specs.values()},
+            "engine_hash": next(iter(specs.values())).digest() if specs else None,
+            "ecs_period_s": s.ecs_period_s, "record_hz": s.record_hz, "dtype": s.dtype, **run_info,
             "ended": datetime.now(timezone.utc).isoformat(),
-            "seeds": {e.scenario.name: e.scenario.seed for e in entries}, "scenarios": len(entries),
             "batches": {k: {"scenarios": len(v["scenarios"]), "wall_s": v["wall_s"]} for k, v in done.items()},
             "wall_s": sum(v["wall_s"] for v in done.values())}
 

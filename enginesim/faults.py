@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .plant import faults as codes
+from .plant import fault_table as codes
 from .plant.params import actuator_layout
 from .spec import EngineSpec
 

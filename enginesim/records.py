@@ -39,7 +39,7 @@ def remote_commands(table: dict, t):
 
 def ccm_alive(params, scen, t):
     """(K,) the control modules the ECS still hears from (it is made of them)."""
-    dead, _ = scen.table.active(t, plant.faults.CCM_DROPOUT)
+    dead, _ = scen.table.active(t, plant.fault_table.CCM_DROPOUT)
     return ~dead
 
 

@@ -187,7 +187,7 @@ class BatchShape:
         too small for them raises ScenarioError."""
         slots = [_slots(spec, s) for s in scenarios]
         need = {"fault_slots": max(len(x) for x in slots), "command_rows": max(len(s.commands) for s in scenarios),
-                "fault_windows": max(plant.faults.windows_needed(x) for x in slots),
+                "fault_windows": max(plant.fault_table.windows_needed(x) for x in slots),
                 "bus_windows": max(len(_bus(s)) for s in scenarios), "rows": len(scenarios)}
         small = {"fault_slots": _padded(need["fault_slots"]), "command_rows": _padded(need["command_rows"]),
                  "fault_windows": max(2, need["fault_windows"]), "bus_windows": max(1, need["bus_windows"]),
@@ -232,7 +232,7 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     slots = [_slots(spec, s) for s in scenarios]
     # the engine file's feedback and noise, built once for the batch
     base = plant.scenario_params(spec, params)
-    scen = plant.stack([plant.scenario.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
+    scen = plant.stack([plant.scenario_arrays.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
                                                    n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (building one is ~100 eager ops)
     initial = {}

@@ -60,8 +60,8 @@ def mixed_scenarios(x62, params):
     operation (gas admission valves and pilot injectors working)."""
     dt = params.dt_s.dtype
     cases = [(0.0, 0.0, 0.0, True, (), False), (212.0, 0.0, 0.02, True, (), False),
-             (40.0, 60.0, 0.025, False, ((plant.faults.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),), False),
-             (300.0, 97.0, 0.035, False, ((plant.faults.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),), False),
+             (40.0, 60.0, 0.025, False, ((plant.fault_table.CCM_DROPOUT, 1, 0.5, 1.5, 0.0),), False),
+             (300.0, 97.0, 0.035, False, ((plant.fault_table.SENSOR_DRIFT, 4, 0.2, 9.0, 50.0),), False),
              (120.0, 90.0, 0.0, False, (), True)]
     st = [plant.init_state(params, crank_deg=a, speed_rpm=n, gas=g) for a, n, _, _, _, g in cases]
     ip = [plant.nominal_inputs(x62, inj_dur_s=d, start_air=sa, gas=g, pilot_dur_s=0.002 * g, dtype=dt)

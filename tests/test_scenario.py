@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import enginesim as es
 from enginesim import plant
 from enginesim.faults import ActuatorFault, BusLoss, CCMDropout, GasSupplyTrip, LoadStep, PumpFailure, SensorFault
-from enginesim.plant import faults as codes
+from enginesim.plant import fault_table as codes
 
 
 def test_faults_pack_into_plant_slots(x62, params32):
@@ -160,8 +160,8 @@ def slot_active(f, t, kind, n):
     return hit.any(axis=0), np.where(hit.any(axis=0), np.asarray(f.value)[np.clip(last, 0, None)], 0.0)
 
 
-fault_rows = st.lists(st.tuples(st.sampled_from([plant.faults.CCM_DROPOUT, plant.faults.SENSOR_LOSS,
-                                                 plant.faults.SENSOR_OFFSET, plant.faults.ACT_STUCK]),
+fault_rows = st.lists(st.tuples(st.sampled_from([plant.fault_table.CCM_DROPOUT, plant.fault_table.SENSOR_LOSS,
+                                                 plant.fault_table.SENSOR_OFFSET, plant.fault_table.ACT_STUCK]),
                                 st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),
                       max_size=8)
 
@@ -173,15 +173,15 @@ def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
     the table holds; it holds those the step reads. Segment 0, before the first break,
     is a row of zeros (the step uses zeros there without reading the table)."""
     faults = [(k, tg, on, on + dur, v) for k, tg, on, dur, v in rows]
-    w = max(2, plant.faults.windows_needed(faults))
+    w = max(2, plant.fault_table.windows_needed(faults))
     sc = plant.scenario_params(x62, params32, faults=faults, n_windows=w)
     assert not np.any(np.asarray(sc.table.rows)[0])
-    counts = plant.faults.target_counts(params32)
-    for kind in (plant.faults.CCM_DROPOUT, plant.faults.SENSOR_LOSS, plant.faults.SENSOR_OFFSET,
-                 plant.faults.ACT_STUCK):
+    counts = plant.fault_table.target_counts(params32)
+    for kind in (plant.fault_table.CCM_DROPOUT, plant.fault_table.SENSOR_LOSS, plant.fault_table.SENSOR_OFFSET,
+                 plant.fault_table.ACT_STUCK):
         mask, value = sc.table.active(np.float32(t), kind)
         ref_mask, ref_value = slot_active(sc.faults, np.float32(t), kind, counts[kind])
-        assert (mask is not None, value is not None) == tuple(p in plant.faults.PARTS[kind] for p in "mv")
+        assert (mask is not None, value is not None) == tuple(p in plant.fault_table.PARTS[kind] for p in "mv")
         if mask is not None:
             np.testing.assert_array_equal(np.asarray(mask), ref_mask)
         if value is not None:
@@ -191,8 +191,8 @@ def test_fault_table_equals_matching_every_slot(x62, params32, rows, t):
 def test_fault_table_rejects_a_window_open_from_minus_infinity(params32):
     """Segment 0 would not be fault-free; scenarios never give one (t_on_s >= 0)."""
     with pytest.raises(ValueError, match="finite"):
-        plant.faults.fault_table([(plant.faults.CCM_DROPOUT, 0, -np.inf, 1.0, 0.0)],
-                                 plant.faults.target_counts(params32))
+        plant.fault_table.fault_table([(plant.fault_table.CCM_DROPOUT, 0, -np.inf, 1.0, 0.0)],
+                                 plant.fault_table.target_counts(params32))
 
 
 drift_rows = st.lists(st.tuples(st.integers(0, 3), st.floats(0.0, 5.0), st.floats(0.1, 5.0), st.floats(-5.0, 5.0)),
@@ -203,7 +203,7 @@ drift_rows = st.lists(st.tuples(st.integers(0, 3), st.floats(0.0, 5.0), st.float
 def test_fault_table_drift_is_the_sum_over_active_windows(x62, params32, rows, t):
     """Drift = sum over the active windows of value x (t - t_on), overlapping ones too; a
     lone window reads value x (t - t_on) in float32 exactly."""
-    faults = [(plant.faults.SENSOR_DRIFT, tg, on, on + dur, v) for tg, on, dur, v in rows]
+    faults = [(plant.fault_table.SENSOR_DRIFT, tg, on, on + dur, v) for tg, on, dur, v in rows]
     sc = plant.scenario_params(x62, params32, faults=faults, n_windows=6)
     t32 = np.float32(t)
     got = np.asarray(sc.table.drift(t32))
@@ -222,32 +222,32 @@ def test_fault_table_drift_is_the_sum_over_active_windows(x62, params32, rows, t
 def test_fault_table_windows_start_at_t_on_and_end_at_t_off_exactly(x62, params32):
     """Eight faults with sixteen distinct start and end times fill the table's breaks; each
     is active from its t_on on and no longer at its t_off, in the step's float32."""
-    faults = [(plant.faults.SENSOR_LOSS, k, 0.1 + 0.3 * k, 0.25 + 0.3 * k + 2.0, 0.0) for k in range(8)]
+    faults = [(plant.fault_table.SENSOR_LOSS, k, 0.1 + 0.3 * k, 0.25 + 0.3 * k + 2.0, 0.0) for k in range(8)]
     sc = plant.scenario_params(x62, params32, faults=faults)
     assert sc.table.breaks.shape == (16,) and np.isfinite(sc.table.breaks).all()
     for _, k, on, off, _ in faults:
         on, off = np.float32(on), np.float32(off)
         before, at_on = np.nextafter(on, np.float32(0)), on
         last, at_off = np.nextafter(off, np.float32(0)), off
-        flags = [bool(sc.table.active(x, plant.faults.SENSOR_LOSS)[0][k]) for x in (before, at_on, last, at_off)]
+        flags = [bool(sc.table.active(x, plant.fault_table.SENSOR_LOSS)[0][k]) for x in (before, at_on, last, at_off)]
         assert flags == [False, True, True, False]
 
 
 def test_more_windows_than_the_table_holds_is_an_error(x62, params32):
-    three = [(plant.faults.CCM_DROPOUT, 1, float(a), float(a) + 0.5, 0.0) for a in range(3)]
+    three = [(plant.fault_table.CCM_DROPOUT, 1, float(a), float(a) + 0.5, 0.0) for a in range(3)]
     with pytest.raises(ValueError, match="more than 2 faults of one kind on one target"):
         plant.scenario_params(x62, params32, faults=three)
     sc = plant.scenario_params(x62, params32, faults=three, n_windows=3)
-    assert [bool(sc.table.active(np.float32(t), plant.faults.CCM_DROPOUT)[0][1]) for t in (0.2, 0.7, 1.2, 2.2)] \
+    assert [bool(sc.table.active(np.float32(t), plant.fault_table.CCM_DROPOUT)[0][1]) for t in (0.2, 0.7, 1.2, 2.2)] \
         == [True, False, True, True]
 
 
 def test_fault_table_a_later_overlapping_window_wins(x62, params32):
-    rows = [(plant.faults.SENSOR_OFFSET, 2, 1.0, 5.0, 3.0), (plant.faults.SENSOR_OFFSET, 2, 2.0, 3.0, -7.0)]
+    rows = [(plant.fault_table.SENSOR_OFFSET, 2, 1.0, 5.0, 3.0), (plant.fault_table.SENSOR_OFFSET, 2, 2.0, 3.0, -7.0)]
     sc = plant.scenario_params(x62, params32, faults=rows)
-    got = [float(sc.table.active(np.float32(t), plant.faults.SENSOR_OFFSET)[1][2]) for t in (0.5, 1.5, 2.5, 4.0)]
+    got = [float(sc.table.active(np.float32(t), plant.fault_table.SENSOR_OFFSET)[1][2]) for t in (0.5, 1.5, 2.5, 4.0)]
     assert got == [0.0, 3.0, -7.0, 3.0]
-    assert [float(slot_active(sc.faults, np.float32(t), plant.faults.SENSOR_OFFSET, 43)[1][2])
+    assert [float(slot_active(sc.faults, np.float32(t), plant.fault_table.SENSOR_OFFSET, 43)[1][2])
             for t in (0.5, 1.5, 2.5, 4.0)] == got
 
 
@@ -258,7 +258,7 @@ def test_the_step_reads_each_fault_from_its_first_step_on_across_chunks(x62, par
     the first step at or after t_on to the last before t_off, and a second fault on another
     sensor likewise."""
     k, j = 3, 7
-    faults = [(plant.faults.SENSOR_LOSS, k, 0.0125, 0.0305, 0.0), (plant.faults.SENSOR_LOSS, j, 0.020, 0.022, 0.0)]
+    faults = [(plant.fault_table.SENSOR_LOSS, k, 0.0125, 0.0305, 0.0), (plant.fault_table.SENSOR_LOSS, j, 0.020, 0.022, 0.0)]
     sc = plant.scenario_params(x62, params32, faults=faults)
     state = plant.init_state(params32, speed_rpm=80.0)
     inputs = plant.nominal_inputs(x62)

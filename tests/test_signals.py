@@ -10,7 +10,7 @@ import pytest
 from jax import lax
 
 from enginesim import plant
-from enginesim.plant import faults as F
+from enginesim.plant import fault_table as F
 from enginesim.plant.feedback import channel_groups, feedback_step
 from enginesim.plant.params import BAR
 

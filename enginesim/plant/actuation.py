@@ -8,9 +8,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
-from . import faults as flt
+from . import fault_table as flt
 from .fastmath import TWO_PI, take, wrap
-from .faults import FaultRow
+from .fault_table import FaultRow
 from .inputs import PlantInputs
 from .params import PlantParams
 

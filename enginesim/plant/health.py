@@ -13,7 +13,7 @@ import numpy as np
 from .envelope import explain
 from .inputs import PlantInputs
 from .params import PlantParams
-from .scenario import ScenarioParams
+from .scenario_arrays import ScenarioParams
 from .state import PlantState
 from .step import prime, step
 

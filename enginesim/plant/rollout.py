@@ -16,7 +16,7 @@ from jax import lax
 
 from .inputs import PlantInputs
 from .params import PlantParams
-from .scenario import ScenarioParams
+from .scenario_arrays import ScenarioParams
 from .state import PlantState
 from .step import prime, skip_axis, step
 from ..jaxmode import entry

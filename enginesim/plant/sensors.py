@@ -8,10 +8,10 @@ import math
 import jax.numpy as jnp
 from jax import lax
 
-from . import faults as flt
+from . import fault_table as flt
 from .fastmath import take
 from .params import PlantParams
-from .scenario import ScenarioParams
+from .scenario_arrays import ScenarioParams
 
 
 def _mix(x):

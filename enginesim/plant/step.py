@@ -16,7 +16,7 @@ from .combustion import closed
 from .cylinders import (Boundary, Charge, advance, port_area, receiver_mix, reservoirs, safety_valve_area,
                         species_step, valve_area)
 from .evaluation import update_cycle
-from .faults import FaultRow, sensor_columns
+from .fault_table import FaultRow, sensor_columns
 from .fastmath import TWO_PI, take
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
@@ -24,7 +24,7 @@ from .kinematics import pistons_at
 from .mechanics import advance_speed, induced_torque
 from .params import BAR, PlantParams
 from .receivers import boundary, lag_load
-from .scenario import ScenarioParams
+from .scenario_arrays import ScenarioParams
 from .sensors import sense, with_noise
 from .state import PlantState
 

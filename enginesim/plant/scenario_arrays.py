@@ -10,7 +10,7 @@ import numpy as np
 
 from .._pytree import pytree_dataclass
 from ..spec import FEEDBACK_GROUPS, EngineSpec
-from .faults import FaultSlots, FaultTable, fault_slots, fault_table, target_counts
+from .fault_table import FaultSlots, FaultTable, fault_slots, fault_table, target_counts
 from .feedback import channel_groups
 from .params import PlantParams
 from ..jaxmode import entry

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 import enginesim as es
-from enginesim.devices import configure_cpu_devices
+from enginesim.execution.devices import configure_cpu_devices
 
 # a script, so its process is the package's: 64-bit mode for the float64 runs' arrays made
 # outside the package's calls, one CPU device per core before anything starts JAX

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 import enginesim as es
-from enginesim.devices import configure_cpu_devices
+from enginesim.execution.devices import configure_cpu_devices
 from enginesim.demo import fixed_fuel_program
 
 # a script, so its process is the package's: 64-bit mode for the float64 runs' arrays made

@@ -39,7 +39,9 @@ import numpy as np
 
 import enginesim as es
 from enginesim import plant
-from enginesim.devices import batch_sharding, configure_cpu_devices, pick_devices, shard
+from enginesim.execution import Layout, batch_gate, lastwise
+from enginesim.execution.devices import batch_sharding, configure_cpu_devices, pick_devices, shard
+from enginesim.execution.gate import axis_of
 from enginesim.ecs import ReferenceECS
 from enginesim.records import controller_inputs
 
@@ -67,16 +69,16 @@ def scenarios(spec, batch, seconds, kind="warm"):
 
 def flops_per_step(spec, batch, dtype, ecs_period_s, kind):
     """XLA's flop count of one batched plant step as the fused chunk runs it (batch-last,
-    `plant.lastwise`, with the batch's axis name), plus the controller's per period / steps
+    `execution.lastwise`, with the batch's gate), plus the controller's per period / steps
     per period, per scenario (from the compiled cost analysis)."""
     params = plant.make_params(spec, dtype=dtype)
     n = max(batch, 2)
     b = es.make_batch(spec, params, scenarios(spec, n, 1.0, kind))
     inputs = plant.stack([plant.nominal_inputs(spec, dtype=dtype)] * n)
-    axis = plant.skip_axis("scenarios")
-    held = plant.Layout.of(b.state, first=("fb_ring",))
-    lays = (plant.Layout.of(b.scen, first=("table.rows",)), held, plant.Layout.of(inputs))
-    step_l = plant.lastwise(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), lays, held, n, axis)
+    gate = batch_gate("scenarios")
+    held = Layout.of(b.state, first=("fb_ring",))
+    lays = (Layout.of(b.scen, first=("table.rows",)), held, Layout.of(inputs))
+    step_l = lastwise(lambda sc, s, i: plant.step(params, sc, s, i, gate), lays, held, n, axis_of(gate))
     # the held leaves in, the held leaves out: the chunk's loop carries them so
     step_b = jax.jit(step_l)
     args = [lay.held(x) for lay, x in zip(lays, (b.scen, b.state, inputs))]

@@ -3,6 +3,7 @@ engine control software. See README.md and docs/."""
 from . import faults
 from .catalog import list_engines, load_engine
 from .driver import simulate
+from .execution.devices import configure
 from .records import Window
 from .results import Results, StoredResults, open_results
 from .scenario import (BatchShape, Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,
@@ -12,4 +13,4 @@ from .spec import EngineFileError, EngineSpec, parse_engine
 __version__ = "0.1.0"
 __all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
            "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "BatchShape", "make_batch",
-           "faults", "simulate", "Results", "StoredResults", "open_results", "Window", "__version__"]
+           "faults", "simulate", "configure", "Results", "StoredResults", "open_results", "Window", "__version__"]

@@ -316,7 +316,7 @@ def main(argv=None) -> int:
     rp.add_argument("--out", help="HTML file (default DIR/report.html)")
     rp.set_defaults(fn=_cmd_report)
     args = p.parse_args(argv)
-    from .devices import enable_compilation_cache
+    from .execution.devices import enable_compilation_cache
     enable_compilation_cache()
     from .runner import RunError
     from .scenario import ScenarioError

@@ -28,12 +28,14 @@ from jax.sharding import PartitionSpec
 from . import plant
 from .catalog import load_engine
 from .commands import CommandFrame, first_bad
-from .devices import batch_sharding, pick_devices, replicated, return_free_memory, shard
+from .execution import (BatchGate, Bundle, Layout, Packer, batch_gate, by_tiles, fitting_batch, lastwise,
+                        opaque_scan, pad_rows, pick_devices, placement, replicated, return_free_memory, shard,
+                        tiling)
+from .execution.gate import axis_of
 from .ecs import ReferenceECS
 from .ecs.protocol import ControllerError, check_protocol, is_fusable
 from .host_adapter import HostAdapter
 from .limits import MAX_SPEED_FACTOR, max_revolutions, timing
-from .packing import Bundle, Packer
 from .plant.health import diagnose, healthy
 from .plant.inputs import PlantInputs
 from .records import CYCLE_VALUES, Window, command_frame, controller_inputs, cycle_values, plant_frame, resolved_frame
@@ -46,9 +48,6 @@ N_CYC = len(CYCLE_VALUES) + 1     # the cycle ring's values and the completion t
 
 MODES = ("fused", "host")
 DTYPES = ("float32", "float64")
-# rows a CPU device steps at once (`_by_tiles`): 2048 rows per device ran 1.36x faster in
-# tiles of 128 (1.27x in tiles of 256); at 128 rows, tiles of 64 and 32 were 4 % and 9 % slower
-TILE_ROWS_CPU = 128
 
 
 @jax.tree_util.register_dataclass
@@ -114,14 +113,14 @@ def _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, sav
     state0, hl, bufs, cyc = plant_carry
     # the vmap axis is named apart from the devices' mesh axis ("batch"), so the step's
     # batch-wide predicates reduce over this device's rows, never across devices
-    axis = plant.skip_axis("scenarios")
-    # the steps run on the batch held batch-last (`plant.lastwise`), the feedback ring and
-    # the fault tables batch-first where they lie (a batch-last copy of the tables, made
+    gate = batch_gate("scenarios")
+    # the steps run on the batch held batch-last (`execution.lastwise`), the feedback ring
+    # and the fault tables batch-first where they lie (a batch-last copy of the tables, made
     # once a chunk, was slower); the period's ends see batch-first trees
-    held = plant.Layout.of(state0, first=("fb_ring",))
-    args = (plant.Layout.of(scen, first=("table.rows",)), held, plant.Layout.of(cmd))
-    step_l = plant.lastwise(lambda sc, s, i: plant.step(params, sc, s, i, batch_axis=axis), args, held,
-                            state0.step.shape[0], axis)
+    held = Layout.of(state0, first=("fb_ring",))
+    args = (Layout.of(scen, first=("table.rows",)), held, Layout.of(cmd))
+    step_l = lastwise(lambda sc, s, i: plant.step(params, sc, s, i, gate), args, held, state0.step.shape[0],
+                      axis_of(gate))
     scen_l, cmd_l = args[0].held(scen), args[2].held(cmd)
 
     def one(c, _):
@@ -212,8 +211,8 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
     its own rows as an independent program (shard_map): the batch-wide program GSPMD made
     of it exchanged data between the devices every ECS period (the batch's time from row 0,
     the cycle ring's scatter), so each device waited for the other. Each device runs its
-    rows `tile` at a time (`_by_tiles`)."""
-    run = _by_tiles(partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
+    rows `tile` at a time (`execution.by_tiles`)."""
+    run = by_tiles(partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
                             n_ecs=n_ecs, layout=layout), tile, out_axes=(0, 1), carried=(0, 5))
     if mesh is None:
         return run(params, scen, table, template, load_scale, win_start, carry)
@@ -221,55 +220,6 @@ def _fused_chunk(params, scen, table, template, load_scale, win_start, carry, co
     return jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec(),) + (rows,) * 6,
                          out_specs=(rows, PartitionSpec(None, "batch")), check_vma=False)(
         params, scen, table, template, load_scale, win_start, carry)
-
-
-def _by_tiles(fn, tile, out_axes, carried):
-    """fn(params, *rows) run on `tile` rows at a time, one tile after the other, for a
-    device's rows (a multiple of tile; None: all at once, no loop). On CPU the step's
-    intermediates for a few hundred rows outgrow the core's L2 cache: x62df batch 4096 on
-    two devices (2048 rows each) ran 1.36x faster in tiles of 128 rows than untiled.
-    out_axes: per output (a prefix of its tree), the axis its rows lie on. carried:
-    (output, argument) indices of the output that updates an argument of the same shapes
-    (the plant's carry), which the loop then updates in place instead of writing a copy
-    (host mode, a dispatch per ECS period, lost 10 % to that copy)."""
-    def run(params, *rows):
-        n = jax.tree.leaves(rows)[0].shape[0]
-        if tile is None:
-            return fn(params, *rows)
-        out_i, arg_i = carried
-        # jitted, so that the shapes' trace is the loop body's too (jit caches it): traced
-        # twice, the chunk took 2 s more to trace, most of a second process's start with
-        # the compilation cache
-        f = jax.jit(fn)
-        shapes = jax.eval_shape(f, params, *jax.tree.map(lambda x: x[:tile], rows))
-        full = tuple(rows[arg_i] if i == out_i else
-                     jax.tree.map(lambda x, ax=ax: jnp.zeros(x.shape[:ax] + (n,) + x.shape[ax + 1:], x.dtype), sh)
-                     for i, (ax, sh) in enumerate(zip(out_axes, shapes)))
-
-        def body(i, outs):
-            args = rows[:arg_i] + (outs[out_i],) + rows[arg_i + 1:]
-            o = f(params, *jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, i * tile, tile, 0), args))
-            return tuple(jax.tree.map(lambda a, b: lax.dynamic_update_slice_in_dim(a, b, i * tile, ax), fa, fo)
-                         for ax, fa, fo in zip(out_axes, outs, o))
-        # a trip count XLA cannot see: one loop body, the same for one tile or many, so a
-        # scenario's bits cannot depend on how many tiles its batch needs (lax.map over
-        # reshaped tiles rounded differently from the untiled program on one device)
-        return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n // tile)), body, full)
-    return run
-
-
-def _opaque_scan(f, carry, n: int):
-    """`lax.scan(f, carry, None, length=n)` with a trip count XLA cannot see: one loop
-    body for every n. XLA inlines a loop of one trip into the loop around it and fuses its
-    body with what surrounds it there, which moved float32 results by rounding: a record
-    of one ECS period (100 Hz records) gave other cycles than a record of several."""
-    ys = jax.eval_shape(lambda c: f(c, None)[1], carry)
-    ys = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape, s.dtype), ys)
-
-    def body(i, cy):
-        c, y = f(cy[0], None)
-        return c, jax.tree.map(lambda a, b: lax.dynamic_update_index_in_dim(a, b, i, 0), cy[1], y)
-    return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n)), body, (carry, ys))
 
 
 def _primed(params, scen, plant_carry):
@@ -301,12 +251,12 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
         return (plant_carry, _ring_saved(plant_carry[0], n_ecs), ctrl, cmd), relief
 
     def record(carry, _):
-        carry, relief = _opaque_scan(ecs_period, carry, per_record)
+        carry, relief = opaque_scan(ecs_period, carry, per_record)
         (state, hl, _, _), _, ctrl, cmd = carry
         frame = jax.vmap(lambda s: plant_frame(params, s))(state)
         return carry, _sample(frame, cmd, _status(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
 
-    carry, records = _opaque_scan(record, carry, n_records)
+    carry, records = opaque_scan(record, carry, n_records)
     return (carry[0],) + carry[2:], records
 
 
@@ -328,7 +278,7 @@ def _host_period(params, rows, carry, cmd_in, n_ecs, layout, packers, tile=None,
     on the devices between dispatches stays packed too (`Bundle`): the engine's parameters,
     the scenarios' constants (scen, table, window starts) and the plant's carry. On
     several devices each runs its own rows, `tile` at a time (as `_fused_chunk`)."""
-    tiles = _by_tiles(partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers), tile, out_axes=(0, 0),
+    tiles = by_tiles(partial(_host_rows, n_ecs=n_ecs, layout=layout, packers=packers), tile, out_axes=(0, 0),
                       carried=(0, 1))
 
     def run(params, rows, carry, cmd_in):
@@ -363,19 +313,6 @@ def _period_outputs(params, scen, table, plant_carry, cmd, win_start, n_ecs, lay
     period anew took 0.3 s of every host-mode call)."""
     pc, x, _, _ = _period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
     return x, jax.vmap(lambda s: plant_frame(params, s))(pc[0])
-
-
-def _placement(devs):
-    """(the batch split over the devices, the mesh for shard_map or None on one device)."""
-    sharding = batch_sharding(devs)
-    return sharding, (sharding.mesh if len(devs) > 1 else None)
-
-
-def _pad_rows(tree, n):
-    """Repeat the last scenario n times (fills the batch to a multiple of the devices)."""
-    if n == 0:
-        return tree
-    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)
 
 
 def _window_starts(windows, names, b, dt_s):
@@ -554,7 +491,7 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
     n_total = int(math.ceil(float(batch.duration_s.max()) / rec_dt - 1e-9))
     n_chunk = max(1, min(n_total, int(round(chunk_s / rec_dt))))
     if max_batch is None:
-        max_batch = _fitting_batch(spec, batch, n_chunk, devs)
+        max_batch = fitting_batch(spec, batch, n_chunk, devs)
     if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
         raise ScenarioError(f"max_batch: expected a positive integer, got {max_batch!r}")
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
@@ -572,7 +509,10 @@ def simulate(engine, scenarios, *, controller=None, dt_s: float = 1e-3, ecs_peri
             raise ScenarioError(f"shape.rows: {shape.rows} rows hold fewer than the "
                                 f"{min(len(batch.names), max_batch)} scenarios of a batch")
         per_dev = max(per_dev, -(-shape.rows // len(devs)))
-    per_dev, tile = _tiling(per_dev, devs, tile_rows)
+    try:
+        per_dev, tile = tiling(per_dev, devs, tile_rows)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     rows = per_dev * len(devs)
     for k, first in enumerate(range(0, len(batch.names), max_batch)):
         group = batch if max_batch >= len(batch.names) else make_batch(
@@ -600,48 +540,6 @@ def _dtype_name(dtype) -> str | None:
         return None
 
 
-def _tiling(per_dev, devs, tile_rows):
-    """(rows per device, rows per tile or None): the rows padded to a whole number of equal
-    tiles of at most tile_rows (at least 2 rows each, as a batch: see simulate)."""
-    if tile_rows is None:
-        tile_rows = TILE_ROWS_CPU if devs[0].platform == "cpu" else None
-    elif isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 2:
-        raise ScenarioError(f"tile_rows: expected an integer of at least 2, got {tile_rows!r}")
-    if tile_rows is None:
-        return per_dev, None
-    n = -(-per_dev // tile_rows)
-    tile = -(-per_dev // n)
-    return n * tile, tile
-
-
-def _fitting_batch(spec, batch, n_chunk, devs=(), share=0.25) -> int:
-    """How many scenarios fit in a quarter of the machine's memory, and of the devices' own
-    where every device reports it (an accelerator's `memory_stats()["bytes_limit"]`; CPU
-    devices report none, their memory is the machine's): the state, the scenario params
-    (their fault table is the larger) and a chunk of records per scenario, each held a few
-    times over (device, host, table)."""
-    state_b = sum(x.nbytes for x in jax.tree.leaves((batch.state, batch.scen))) / len(batch.names)
-    cols = 16 + 4 * spec.n_cyl + spec.fuel_pumps.count + 32
-    per = 4 * state_b + 4 * n_chunk * cols * 8
-    try:
-        mem = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        mem = 8 << 30
-    own = [_device_bytes(d) for d in devs]
-    if own and all(own):
-        mem = min(mem, sum(own))
-    return max(8, int(share * mem / per))
-
-
-def _device_bytes(dev) -> int | None:
-    """A device's own memory in bytes, where it reports it."""
-    try:
-        stats = dev.memory_stats()
-    except Exception:  # noqa: BLE001  (backends without the call raise their own errors)
-        return None
-    return int(stats["bytes_limit"]) if stats and stats.get("bytes_limit") else None
-
-
 def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, offset, mode, dtype, dt_s, n_ecs,
                per_record, n_total, n_chunk, bar):
     """One (sub-)batch of n_real scenarios on b rows; its records go to the sink at `offset`.
@@ -656,8 +554,8 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
     layout = WindowLayout(steps=tuple(int(round((w.t_off_s - w.t_on_s) / dt_s)) for w in windows),
                           signals=tuple(tuple(w.signals) for w in windows))
     pad = b - n_real
-    scen, state0, table = _pad_rows((batch.scen, batch.state, table), pad)
-    load = _pad_rows(np.asarray(batch.load_scale), pad)
+    scen, state0, table = pad_rows((batch.scen, batch.state, table), pad)
+    load = pad_rows(np.asarray(batch.load_scale), pad)
     win_start = _window_starts(windows, batch.names + ("",) * pad, b, dt_s)
     template = plant.nominal_inputs(spec, fcv_pct=0.0, dtype=dtype)
     template_b = plant.stack([template] * b)
@@ -684,7 +582,7 @@ def _run_group(spec, params, batch, controller, devs, b, tile, windows, sink, of
 
     done = 0
     if mode == "fused":
-        sharding, mesh = _placement(devs)
+        sharding, mesh = placement(devs)
         scen, table, template_b, load, win_start, plant_carry, ctrl, inputs = shard(
             (scen, table, template_b, load, win_start, plant_carry, ctrl, inputs), sharding)
         # the engine's parameters committed to every device once, not copied there per call
@@ -743,7 +641,7 @@ def _host_loop(params, controller, ctrl, scen, table, template_b, load, win_star
     param_b, rows_b, carry_b = (Bundle.of(params, batched=False), Bundle.of((scen, table, win_start)),
                                 Bundle.of(plant_carry))
     packers = HostPacking(adapter.commands, out_packer, param_b, rows_b, carry_b)
-    sharding, mesh = _placement(devs)
+    sharding, mesh = placement(devs)
     params_p = shard(param_b.pack(host(params)), replicated(devs))
     rows_p, carry_p = shard((rows_b.pack(host((scen, table, win_start))), carry_b.pack(host(plant_carry))),
                             sharding)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .commands import CommandFrame, first_bad
 from .ecs.protocol import ControllerError, is_fusable
-from .packing import Packer
+from .execution.packing import Packer
 from .plant.inputs import PlantInputs
 
 

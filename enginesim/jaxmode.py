@@ -14,7 +14,7 @@ import functools
 
 import jax
 
-from .devices import configure_cpu_devices
+from .execution.devices import configure_cpu_devices
 
 
 def entry(fn):

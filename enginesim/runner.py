@@ -208,7 +208,7 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise RunError(f"--batch: expected a positive integer, got {batch!r}")
     if client is None:
-        from .devices import pick_devices
+        from .execution.devices import pick_devices
         try:
             pick_devices(devices)
         except ValueError as e:
@@ -506,7 +506,7 @@ def _cluster_task(campaign, out, key, group, spec, shape, mode, devices, cs) -> 
     devices and write the outputs straight into the shared results directory. The
     controller and the jitted programs stay in the worker process, so later shards of the
     same shape reuse them."""
-    from .devices import enable_compilation_cache
+    from .execution.devices import enable_compilation_cache
     enable_compilation_cache()
     s = campaign.settings
     controller = ctl.build(cs, spec, dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, dtype=s.dtype)

@@ -8,7 +8,7 @@ from hypothesis.database import DirectoryBasedExampleDatabase
 
 import enginesim as es
 from enginesim import plant
-from enginesim.devices import configure_cpu_devices
+from enginesim.execution.devices import configure_cpu_devices
 
 # the tests call the plant's stages and steps directly, outside the package's public
 # functions (which switch JAX's 64-bit mode on for their own calls, `enginesim.jaxmode`),

@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from enginesim import devices
+from enginesim.execution import devices
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")

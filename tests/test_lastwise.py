@@ -1,4 +1,4 @@
-"""plant.lastwise: a per-scenario function evaluated on a batch held batch-last against
+"""execution.lastwise: a per-scenario function evaluated on a batch held batch-last against
 jax.vmap of it: each rule bit for bit, the whole plant step over a mixed batch to rounding."""
 import jax
 import jax.numpy as jnp
@@ -7,6 +7,7 @@ import pytest
 from jax import lax
 
 from enginesim import plant
+from enginesim.execution import BatchGate, Layout, lastwise
 
 from helpers import RESIDUALS, mixed_scenarios
 
@@ -15,7 +16,7 @@ AXIS = "rows"
 
 def _vmapped_and_lastwise(fun, args, first=(), n_calls=1):
     """fun applied n_calls times (its output fed back as its first argument) by jax.vmap
-    and by plant.lastwise (the leaves whose path holds one of `first` held batch-first),
+    and by execution.lastwise (the leaves whose path holds one of `first` held batch-first),
     both as batch-first trees."""
     n = jax.tree.leaves(args[0])[0].shape[0]
     by_vmap = jax.vmap(fun, axis_name=AXIS)
@@ -26,9 +27,9 @@ def _vmapped_and_lastwise(fun, args, first=(), n_calls=1):
 
     @jax.jit
     def lw(*a):
-        lays = tuple(plant.Layout.of(x, first=first) for x in a)
+        lays = tuple(Layout.of(x, first=first) for x in a)
         out_lay = lays[0]
-        g = plant.lastwise(fun, lays, out_lay, n, AXIS)
+        g = lastwise(fun, lays, out_lay, n, AXIS)
         held = [lay.held(x) for lay, x in zip(lays, a)]
         out = lax.fori_loop(0, n_calls, lambda _, x: g(x, *held[1:]), held[0])
         return out_lay.tree(out)
@@ -84,7 +85,7 @@ def test_plant_step_agrees_with_vmapped_step(x62, dtype, mixed):
     state = jax.jit(jax.vmap(lambda sc, s: plant.prime(params, sc, s)))(scen, state)
 
     def step(s, sc, i):
-        return plant.step(params, sc, s, i, batch_axis=AXIS)
+        return plant.step(params, sc, s, i, BatchGate(AXIS))
     want, got = _vmapped_and_lastwise(step, (state, scen, inp), first=("fb_ring", "table.rows"), n_calls=1600)
     assert int(want.step[0]) == 1600
     tol = 1e-5 if dtype == "float32" else 1e-12

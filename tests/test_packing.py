@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from enginesim.packing import Bundle, Packer
+from enginesim.execution.packing import Bundle, Packer
 
 
 def tree(b=3):

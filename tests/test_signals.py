@@ -10,6 +10,7 @@ import pytest
 from jax import lax
 
 from enginesim import plant
+from enginesim.execution import BatchGate
 from enginesim.plant import fault_table as F
 from enginesim.plant.feedback import channel_groups, feedback_step
 from enginesim.plant.params import BAR
@@ -77,7 +78,7 @@ def test_feedback_read_is_the_same_sliced_for_a_sweep_and_gathered_per_scenario(
     other = plant.scenario_params(x62, params64, feedback={"scav": {"dead_time_ms": 3.0}})
     fb = lambda a, b, c: plant.stack([dict(a=base, b=other)[k] for k in (a, b, c)])
     one = jax.jit(jax.vmap(lambda sc, r, o, k, x: feedback_step(params64, sc, r, o, k, x)))
-    named = jax.jit(jax.vmap(lambda sc, r, o, k, x: feedback_step(params64, sc, r, o, k, x, batch_axis="b"),
+    named = jax.jit(jax.vmap(lambda sc, r, o, k, x: feedback_step(params64, sc, r, o, k, x, BatchGate("b")),
                              axis_name="b"))
     for steps, scen in (([0, 0, 0], fb("a", "a", "a")), ([5, 5, 5], fb("a", "a", "a")),
                         ([250, 250, 250], fb("a", "a", "a")), ([250, 251, 250], fb("a", "a", "a")),

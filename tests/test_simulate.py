@@ -11,6 +11,7 @@ import pytest
 
 import enginesim as es
 from enginesim.ecs import ReferenceECS
+from enginesim.execution import fitting_batch
 
 WARM = dict(initial=es.Initial(speed_rpm=80.0), commands=[es.Command(t_s=0.0, speed_setpoint_rpm=80.0)])
 
@@ -300,15 +301,15 @@ def test_sub_batches_fit_the_devices_own_memory_where_they_report_it(x62):
     from enginesim.scenario import make_batch
     params = plant.make_params(x62)
     batch = make_batch(x62, params, mixed())
-    host = driver._fitting_batch(x62, batch, 100)
-    assert host > 1000 and driver._fitting_batch(x62, batch, 100, jax.devices()) == host
+    host = fitting_batch(x62, batch, 100)
+    assert host > 1000 and fitting_batch(x62, batch, 100, jax.devices()) == host
     big = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(big)] * 2) == host
-    tenth = driver._fitting_batch(x62, batch, 100, [_Accelerator(big // 20)] * 2)
+    assert fitting_batch(x62, batch, 100, [_Accelerator(big)] * 2) == host
+    tenth = fitting_batch(x62, batch, 100, [_Accelerator(big // 20)] * 2)
     assert tenth == pytest.approx(host / 10, abs=1)
     # one device that does not report: the machine's memory
-    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(big // 20), _Accelerator(None)]) == host
-    assert driver._fitting_batch(x62, batch, 100, [_Accelerator(1 << 20)]) == 8      # the floor
+    assert fitting_batch(x62, batch, 100, [_Accelerator(big // 20), _Accelerator(None)]) == host
+    assert fitting_batch(x62, batch, 100, [_Accelerator(1 << 20)]) == 8      # the floor
 
 
 @pytest.fixture(scope="module")
@@ -343,7 +344,7 @@ def test_tiles_give_the_same_results(one_device, mode):
                                                     (2048, 128, (2048, 128))])
 def test_rows_are_padded_to_equal_tiles(per_dev, limit, expect):
     """Rows per device padded to the fewest equal tiles of at most tile_rows rows."""
-    from enginesim.driver import _tiling
+    from enginesim.execution import tiling as _tiling
     assert _tiling(per_dev, jax.local_devices(backend="cpu"), limit) == expect
 
 

@@ -139,11 +139,11 @@ def safety_valve_area(params: PlantParams, state, vol):
 
 
 def always(terms, zeros):
-    """The `gate` that computes the valves' terms in every step."""
+    """The `valves` skip that computes the valves' terms in every step."""
     return terms()
 
 
-def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservoirs, gate=always) -> Rates:
+def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservoirs, valves=always) -> Rates:
     """The cylinders' rates at one instant. The restrictions are separate (C,) arrays, not
     a (C, R) one: batched, a (B, C, R) array has R = 3 to 5 as its minor dimension, which
     XLA's CPU loops vectorise poorly (measured 3x the time per element of the same work on
@@ -151,7 +151,7 @@ def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservo
 
     The scavenge ports and the exhaust valve (the first two) flow in every step; the
     terms of the others (start air, safety valve, gas admission) come from
-    `gate(terms, zeros)`, which may return `zeros` where it knows their areas are all zero:
+    `valves(terms, zeros)`, which may return `zeros` where it knows their areas are all zero:
     their terms are exact zeros then (0 x a finite flow function), added to the same sums,
     so skipping them changes no bit of the result.
 
@@ -179,7 +179,7 @@ def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservo
     if len(b.cda) > 2:
         rest = Reservoirs(*(x[2:] for x in res))
         zero = jnp.zeros_like(p)
-        x_dm, x_term, x_h, x_flows = gate(lambda: _terms(params, temp, p, per_pa, b.cda[2:], rest, ch, u_cyl),
+        x_dm, x_term, x_h, x_flows = valves(lambda: _terms(params, temp, p, per_pa, b.cda[2:], rest, ch, u_cyl),
                                           (zero, zero, zero, [zero] * (len(b.cda) - 2)))
         dm, term, h_flow, flows = dm + x_dm, term + x_term, h_flow + x_h, flows + list(x_flows)
     u_a, u_b, u_d, u_g = u_cyl
@@ -192,17 +192,17 @@ def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservo
 
 
 def advance(params: PlantParams, mass, temp, ch: Charge, start: Boundary, end: Boundary, res: Reservoirs,
-            gate=always):
+            valves=always):
     """Heun step over dt between the boundaries at the two ends of the step (volume and
     valve areas are known functions of time over the step; the charge's composition and
     sources are held over it). Second order because explicit Euler at 1 ms moves pmax and
-    IMEP by more than 2 % against 0.1 ms. `gate`: see `rates`.
+    IMEP by more than 2 % against 0.1 ms. `valves`: see `rates`.
     Returns mass, temperature at the end, the pressures at both ends (C,), the mean
     restriction flows over the step (R-tuple of (C,), kg/s) and the step's mean enthalpy
     flow and work rate (W, (C,))."""
     dt = params.dt_s
-    r0 = rates(params, mass, temp, ch, start, res, gate)
-    r1 = rates(params, mass + dt * r0.dm, temp + dt * r0.dtemp, ch, end, res, gate)
+    r0 = rates(params, mass, temp, ch, start, res, valves)
+    r1 = rates(params, mass + dt * r0.dm, temp + dt * r0.dtemp, ch, end, res, valves)
     m1 = mass + 0.5 * dt * (r0.dm + r1.dm)
     t1 = temp + 0.5 * dt * (r0.dtemp + r1.dtemp)
     p1 = m1 * ch.r * t1 / end.vol

@@ -8,6 +8,7 @@ import numpy as np
 from jax import lax
 
 from ..spec import FEEDBACK_GROUPS
+from .gate import EVERY
 
 # Channel layout: (group, channels per engine: "C" = one per cylinder, else a count).
 LAYOUT = (("ev_pos", "C"), ("gav_pos", "C"), ("lube", "C"), ("servo_oil", 1), ("scav", 1),
@@ -31,16 +32,16 @@ def channel_groups(n_cyl: int) -> np.ndarray:
                            for k, sl in enumerate(channel_slices(n_cyl).values())])
 
 
-def _delayed(params, ring, slot, batch_axis):
-    """ring[slot[c], c] per channel c. Under a vmap named batch_axis, where every scenario
+def _delayed(params, ring, slot, gate):
+    """ring[slot[c], c] per channel c. Under a batched gate (`plant.gate`), where every scenario
     reads the same slots and each group's channels one slot (one step counter and the
     engine file's dead times: a sweep), each group is one slice of the ring; otherwise a
     gather per scenario and channel, which took 4 % of the step (x62df batch 256). The
     same values either way."""
     gather = lambda: ring[slot, jnp.arange(slot.shape[0])]
-    if batch_axis is None:
+    if not gate.batched:
         return gather()
-    lo, hi = lax.pmin(slot, batch_axis), lax.pmax(slot, batch_axis)
+    lo, hi = gate.bounds(slot)
     groups = list(channel_slices(params.n_cyl).values())
     firsts = np.concatenate([np.full(sl.stop - sl.start, sl.start) for sl in groups])
     common = jnp.all(lo == hi) & jnp.all(lo == lo[firsts])
@@ -50,15 +51,15 @@ def _delayed(params, ring, slot, batch_axis):
     return lax.cond(common, sliced, gather)
 
 
-def feedback_step(params, scen, ring, out, step, raw, batch_axis=None):
+def feedback_step(params, scen, ring, out, step, raw, gate=None):
     """ring (D, N), out (N,), raw (N,) this step's undelayed values. Returns (ring, out).
-    batch_axis: as `step.step`'s.
+    gate: as `step.step`'s.
 
     Before a channel has `delay` steps of history it reads the first raw value, and the
     first step starts every output at its raw value (a warm start, not a ramp from zero)."""
     d = params.ring
     ring = ring.at[jnp.mod(step, d)].set(raw)
-    delayed = _delayed(params, ring, jnp.mod(jnp.maximum(step - scen.fb_delay, 0), d), batch_axis)
+    delayed = _delayed(params, ring, jnp.mod(jnp.maximum(step - scen.fb_delay, 0), d), EVERY if gate is None else gate)
     a = jnp.where(delayed < out, scen.fb_fall, scen.fb_rise)
     lagged = out + a * (delayed - out)
     limited = jnp.where(scen.fb_step > 0.0, out + jnp.clip(lagged - out, -scen.fb_step, scen.fb_step), lagged)

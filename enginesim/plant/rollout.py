@@ -18,7 +18,8 @@ from .inputs import PlantInputs
 from .params import PlantParams
 from .scenario_arrays import ScenarioParams
 from .state import PlantState
-from .step import prime, skip_axis, step
+from .step import prime, step
+from ..execution.gate import batch_gate
 from ..jaxmode import entry
 
 
@@ -35,14 +36,14 @@ def recordable(state: PlantState) -> PlantState:
     return dataclasses.replace(state, fb_ring=state.fb_ring[:0])
 
 
-def _chunk(params, scen, state, inputs, ctrl, n_records, every, control, batch_axis=None):
+def _chunk(params, scen, state, inputs, ctrl, n_records, every, control, gate=None):
     state = prime(params, scen, state)
 
     def inner(carry, _):
         s, c, i = carry
         if control is not None:
             c, i = control(params, c, s, i)
-        return (step(params, scen, s, i, batch_axis), c, i), None
+        return (step(params, scen, s, i, gate), c, i), None
 
     def outer(carry, _):
         carry, _ = lax.scan(inner, carry, None, length=every)
@@ -61,8 +62,9 @@ records): n_records x every steps; records is the state after every `every` step
 def run_chunk_batch(params, scen, states, inputs, ctrl, n_records, every, control):
     """`run_chunk` over a leading batch axis B of scen, states, inputs and ctrl; records
     come back as (B, n_records, ...)."""
-    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control,
-                                                skip_axis("scenarios")), axis_name="scenarios")(scen, states, inputs, ctrl)
+    gate = batch_gate("scenarios")
+    return jax.vmap(lambda sc, s, i, c: _chunk(params, sc, s, i, c, n_records, every, control, gate),
+                    axis_name="scenarios")(scen, states, inputs, ctrl)
 
 
 @entry

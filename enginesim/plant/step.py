@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ..packing import Bundle
 from . import combustion, envelope, fuel, gas
 from .actuation import actuate
 from .combustion import closed
@@ -17,6 +15,7 @@ from .cylinders import (Boundary, Charge, advance, port_area, receiver_mix, rese
                         species_step, valve_area)
 from .evaluation import update_cycle
 from .fault_table import FaultRow, sensor_columns
+from .gate import EVERY, Gate
 from .fastmath import TWO_PI, take
 from .feedback import channel_slices, feedback_step
 from .inputs import PlantInputs
@@ -42,94 +41,56 @@ def prime(params: PlantParams, scen: ScenarioParams, state: PlantState) -> Plant
     return dataclasses.replace(state, fault_seg=scen.table.segment(_time(params, state)))
 
 
-def _anywhere(x, batch_axis):
-    """Whether x holds anywhere, and with a batch axis name (the step under
-    `jax.vmap(..., axis_name=batch_axis)`) in any scenario of the batch: an unbatched
-    predicate, so a `lax.cond` on it stays a branch (a batched one is a select of both)."""
-    x = jnp.any(x)
-    return x if batch_axis is None else lax.pmax(x.astype(jnp.int32), batch_axis) > 0
-
-
-def skip_axis(axis_name: str) -> str | None:
-    """The `batch_axis` for `step` under `jax.vmap(..., axis_name=axis_name)`: on CPU the
-    name, so the batch skips what none of its scenarios needs (a branch costs microseconds
-    there); elsewhere None, all computed: XLA's GPU conditional copies its predicate to
-    the host and waits for it, a stall in every step."""
-    return axis_name if jax.default_backend() == "cpu" else None
-
-
-def _segments(seg, batch_axis):
+def _segments(seg, gate):
     """(which, first) over the batch: which 0 where every scenario is in segment 0 (no
     fault has started yet), 1 where all are in one segment, `first`, else 2."""
-    first, last = lax.pmin(seg, batch_axis), lax.pmax(seg, batch_axis)
+    first, last = gate.bounds(seg)
     return jnp.where(last == 0, 0, jnp.where(first == last, 1, 2)), first
 
 
-def _faults(table, seg, batch_axis, lo=0, hi=None):
+def _faults(table, seg, gate, lo=0, hi=None):
     """Columns lo:hi of the fault row of segment seg. Where every scenario of the batch is
     in the same segment (a sweep's faults share their times), the batch reads it as one
     slice of the tables, not a row lookup per scenario (a gather: 6 % of the step at batch
     256); where every one is in segment 0 (no fault has started yet), the row is zeros
-    (`faults.fault_table`) and nothing is read: on the batch held batch-last (`lastwise`)
-    the lookup and its transpose were a tenth of the step. The same row whichever way it
-    is found."""
+    (`fault_table.fault_table`) and nothing is read: on the batch held batch-last
+    (`execution.lastwise`) the lookup and its transpose were a tenth of the step. The same
+    row whichever way it is found."""
     # (the columns sliced from the row, in the branch: sliced from the table first, the
     # branches' common operand, the slice was a copy of the table every step)
     pick = lambda s: lax.dynamic_index_in_dim(table.rows, s, 0, keepdims=False)[lo:hi]
-    if batch_axis is None:
+    if not gate.batched:
         return FaultRow(pick(seg), table.layout, lo)
-    which, first = _segments(seg, batch_axis)
+    which, first = _segments(seg, gate)
     zeros = lambda: jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:hi]
     row = lax.switch(which, [zeros, lambda: pick(first), lambda: pick(seg)])
     return FaultRow(row, table.layout, lo)
 
 
-def _sensor_faults(table, seg, batch_axis, stage):
-    """stage(row) for the sensors' columns of the fault row (`faults.sensor_columns`).
+def _sensor_faults(table, seg, gate, stage):
+    """stage(row) for the sensors' columns of the fault row (`fault_table.sensor_columns`).
     Where no scenario of the batch has a fault yet (most steps of most runs), stage sees
     a constant zero row, whose terms XLA folds away: the zero row held batch-last (43
     sensors x 7 columns) and the fault terms on it were 5 % of the step (x62df batch
     256). `sensors.sense` gives the same bits from a zero row either way."""
     lo = sensor_columns(table.layout)
-    looked_up = lambda: stage(_faults(table, seg, batch_axis, lo))
-    if batch_axis is None:
+    looked_up = lambda: stage(_faults(table, seg, gate, lo))
+    if not gate.batched:
         return looked_up()
     zero = FaultRow(jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:], table.layout, lo)
-    return lax.cond(_segments(seg, batch_axis)[0] == 0, lambda: stage(zero), looked_up)
-
-
-def _settle(batch_axis, state: PlantState):
-    """settle(tree) -> tree, its values computed once. XLA's CPU fusion recomputes a cheap
-    producer inside every fusion that consumes it, and a stage's results (actuator states,
-    piston positions, the burn, the cylinders' step) have many consumers each: without
-    this the step's flops doubled with the composition's consumers (docs/performance.md).
-    A conditional's results are buffers that no fusion reaches into, so the tree goes
-    through one whose predicate holds always but is not known to the compiler, packed
-    into one vector per dtype (one copy each, not one per leaf: every buffer is a task
-    of XLA's CPU runtime, and their dispatch cost more than the flops saved). Without a
-    batch axis (a GPU, `skip_axis`) the tree as it is: there a per-scenario predicate
-    would make the conditional a select of both branches."""
-    if batch_axis is None:
-        return lambda tree: tree
-    live = _anywhere(state.step >= 0, batch_axis)
-
-    def settle(tree):
-        tree = jax.tree.map(jnp.asarray, tree)
-        bundle = Bundle.of(tree, batched=False)
-        packed = lax.cond(live, lambda p: p, lambda p: jax.tree.map(jnp.zeros_like, p), bundle.pack(tree, jnp))
-        return bundle.unpack(packed, jnp)
-    return settle
+    return lax.cond(_segments(seg, gate)[0] == 0, lambda: stage(zero), looked_up)
 
 
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
-         batch_axis: str | None = None) -> PlantState:
-    """One step of dt. `batch_axis`: the name of the vmap axis the step runs under, if
-    any, so that work no scenario of the batch needs in this step is skipped for all of
-    them (`_anywhere`); the results are the same bits either way."""
+         gate: Gate | None = None) -> PlantState:
+    """One step of dt for one scenario. `gate`: the executor's batch gate (`plant.gate`), so
+    that work no scenario of the batch needs in this step is skipped for all of them;
+    default `EVERY`, all computed. The results are the same bits either way."""
+    gate = EVERY if gate is None else gate
     dt = params.dt_s
     t = _time(params, state)
-    settle = _settle(batch_axis, state)
-    faults = _faults(scen.table, state.fault_seg, batch_axis, 0, sensor_columns(scen.table.layout))
+    settle = gate.settler(state.step)
+    faults = _faults(scen.table, state.fault_seg, gate, 0, sensor_columns(scen.table.layout))
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
@@ -146,7 +107,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         in diesel mode the pilot, in gas mode the main rail) is skipped: exact zeros."""
         run = lambda: fuel.injector_step(ip, p_rail, elapsed, soi, dur, local0[:, None], dphi, dt, ok,
                                          stuck, stuck_value)
-        fires = _anywhere((dur > 0.0) | (stuck & (stuck_value > 0.5)), batch_axis)
+        fires = gate.any((dur > 0.0) | (stuck & (stuck_value > 0.5)))
         # XLA recomputes the injector curves inside every reduction that reads them (and
         # folds a sum of sums into one reduction), so only this one reads the volumes
         vol = lax.cond(fires, lambda: jnp.sum(run()[1], axis=1), lambda: jnp.zeros_like(local0))
@@ -219,9 +180,10 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), heat_w)
     # the start-air, safety and gas admission valves are shut in most steps of most runs:
     # where they are in every scenario, the cylinders skip their (zero) flows (`rates`)
-    shut = ~_anywhere((sa_cda > 0.0) | (sv_cda > 0.0) | (act.gav0 > 0.0) | (act.gav1 > 0.0), batch_axis)
-    gate = lambda terms, zeros: lax.cond(shut, lambda: zeros, terms)
-    mass1, temp1, p0, p1, flows, h_flow, work = settle(advance(params, state.mass, state.temp, charge, b0, b1, res, gate))
+    shut = ~gate.any((sa_cda > 0.0) | (sv_cda > 0.0) | (act.gav0 > 0.0) | (act.gav1 > 0.0))
+    valves = lambda terms, zeros: lax.cond(shut, lambda: zeros, terms)
+    mass1, temp1, p0, p1, flows, h_flow, work = settle(advance(params, state.mass, state.temp, charge, b0, b1, res,
+                                                               valves))
     (burned1, diesel1, gas1), mass_err = species_step(params, mass1, masses_b, charge, flows, res)
     out_exh = (jnp.maximum(-flows[1], 0.0) + jnp.maximum(-flows[3], 0.0)) * dt
     exh_comp = receiver_mix(params, state.exh_comp, p_exh, t_exh, out_exh, y0)
@@ -247,7 +209,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
                    p_exh / BAR, tc_rpm]),
         state.cycle.last_exh_t - 273.15])
-    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw, batch_axis)
+    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw, gate)
 
     # 6. sensors read the signal bank (order: spec.SIGNALS_ENGINE, then SIGNALS_CYLINDER)
     f = {name: fb[sl] for name, sl in channel_slices(params.n_cyl).items()}
@@ -256,7 +218,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
                    gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
         p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    sensed, valid, held = _sensor_faults(scen.table, state.fault_seg, batch_axis,
+    sensed, valid, held = _sensor_faults(scen.table, state.fault_seg, gate,
                                          lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
 
     # 7. evaluation, from the sensed cylinder pressure

@@ -16,8 +16,8 @@ _configured = [False]
 
 
 def configure_cpu_devices() -> None:
-    """One CPU device per core, unless the user chose (ENGINESIM_CPU_DEVICES, XLA_FLAGS)
-    or JAX's backends already started (then the count is left as it is). Called by the
+    """One CPU device per core, unless the user chose (`configure`, ENGINESIM_CPU_DEVICES,
+    XLA_FLAGS, jax_num_cpu_devices) or JAX's backends already started (then the count is left as it is). Called by the
     package's public functions before their first JAX operation (`jaxmode.entry`), never
     on import; only the first call acts."""
     if _configured[0]:
@@ -25,11 +25,26 @@ def configure_cpu_devices() -> None:
     _configured[0] = True
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
+    if jax.config.jax_num_cpu_devices != -1:        # the user's own jax_num_cpu_devices
+        return
     n = int(os.environ.get("ENGINESIM_CPU_DEVICES", os.cpu_count() or 1))
     try:
         jax.config.update("jax_num_cpu_devices", max(1, n))
     except RuntimeError:
         pass        # backends already initialised by the importer: keep their devices
+
+
+def configure(cpu_devices: int) -> None:
+    """`es.configure`: run on `cpu_devices` CPU devices (the default is one per core). Call it
+    before any JAX work in the process; ValueError once JAX's backends have started."""
+    if isinstance(cpu_devices, bool) or not isinstance(cpu_devices, int) or cpu_devices < 1:
+        raise ValueError(f"cpu_devices: expected a positive integer, got {cpu_devices!r}")
+    try:
+        jax.config.update("jax_num_cpu_devices", cpu_devices)
+    except RuntimeError:
+        raise ValueError("cpu_devices: JAX's backends have already started in this process; call "
+                         "es.configure before any JAX work") from None
+    _configured[0] = True
 
 
 def _libc_malloc_trim():
@@ -104,3 +119,37 @@ def shard(tree, sharding: NamedSharding):
     """Place every leaf with a leading batch axis on the devices, split along it."""
     # one call for the whole tree: a call per leaf cost 0.3 ms each, 75 ms for a batch
     return jax.device_put(tree, sharding)
+
+
+def placement(devs):
+    """(the batch split over the devices, the mesh for shard_map or None on one device)."""
+    sharding = batch_sharding(devs)
+    return sharding, (sharding.mesh if len(devs) > 1 else None)
+
+
+def fitting_batch(spec, batch, n_chunk, devs=(), share=0.25) -> int:
+    """How many scenarios fit in a quarter of the machine's memory, and of the devices' own
+    where every device reports it (an accelerator's `memory_stats()["bytes_limit"]`; CPU
+    devices report none, their memory is the machine's): the state, the scenario params
+    (their fault table is the larger) and a chunk of records per scenario, each held a few
+    times over (device, host, table)."""
+    state_b = sum(x.nbytes for x in jax.tree.leaves((batch.state, batch.scen))) / len(batch.names)
+    cols = 16 + 4 * spec.n_cyl + spec.fuel_pumps.count + 32
+    per = 4 * state_b + 4 * n_chunk * cols * 8
+    try:
+        mem = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        mem = 8 << 30
+    own = [device_bytes(d) for d in devs]
+    if own and all(own):
+        mem = min(mem, sum(own))
+    return max(8, int(share * mem / per))
+
+
+def device_bytes(dev) -> int | None:
+    """A device's own memory in bytes, where it reports it."""
+    try:
+        stats = dev.memory_stats()
+    except Exception:  # noqa: BLE001  (backends without the call raise their own errors)
+        return None
+    return int(stats["bytes_limit"]) if stats and stats.get("bytes_limit") else None

@@ -1,0 +1,83 @@
+"""How a device runs its rows: in tiles of a few hundred rows, in loops whose trip count
+XLA cannot see (so a scenario's bits do not depend on its batch or its record rate).
+docs/design.md "Why the execution looks the way it does"."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+# rows a CPU device steps at once (`by_tiles`): 2048 rows per device ran 1.36x faster in
+# tiles of 128 (1.27x in tiles of 256); at 128 rows, tiles of 64 and 32 were 4 % and 9 % slower
+TILE_ROWS_CPU = 128
+
+
+def by_tiles(fn, tile, out_axes, carried):
+    """fn(params, *rows) run on `tile` rows at a time, one tile after the other, for a
+    device's rows (a multiple of tile; None: all at once, no loop). On CPU the step's
+    intermediates for a few hundred rows outgrow the core's L2 cache: x62df batch 4096 on
+    two devices (2048 rows each) ran 1.36x faster in tiles of 128 rows than untiled.
+    out_axes: per output (a prefix of its tree), the axis its rows lie on. carried:
+    (output, argument) indices of the output that updates an argument of the same shapes
+    (the plant's carry), which the loop then updates in place instead of writing a copy
+    (host mode, a dispatch per ECS period, lost 10 % to that copy)."""
+    def run(params, *rows):
+        n = jax.tree.leaves(rows)[0].shape[0]
+        if tile is None:
+            return fn(params, *rows)
+        out_i, arg_i = carried
+        # jitted, so that the shapes' trace is the loop body's too (jit caches it): traced
+        # twice, the chunk took 2 s more to trace, most of a second process's start with
+        # the compilation cache
+        f = jax.jit(fn)
+        shapes = jax.eval_shape(f, params, *jax.tree.map(lambda x: x[:tile], rows))
+        full = tuple(rows[arg_i] if i == out_i else
+                     jax.tree.map(lambda x, ax=ax: jnp.zeros(x.shape[:ax] + (n,) + x.shape[ax + 1:], x.dtype), sh)
+                     for i, (ax, sh) in enumerate(zip(out_axes, shapes)))
+
+        def body(i, outs):
+            args = rows[:arg_i] + (outs[out_i],) + rows[arg_i + 1:]
+            o = f(params, *jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, i * tile, tile, 0), args))
+            return tuple(jax.tree.map(lambda a, b: lax.dynamic_update_slice_in_dim(a, b, i * tile, ax), fa, fo)
+                         for ax, fa, fo in zip(out_axes, outs, o))
+        # a trip count XLA cannot see: one loop body, the same for one tile or many, so a
+        # scenario's bits cannot depend on how many tiles its batch needs (lax.map over
+        # reshaped tiles rounded differently from the untiled program on one device)
+        return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n // tile)), body, full)
+    return run
+
+
+def opaque_scan(f, carry, n: int):
+    """`lax.scan(f, carry, None, length=n)` with a trip count XLA cannot see: one loop
+    body for every n. XLA inlines a loop of one trip into the loop around it and fuses its
+    body with what surrounds it there, which moved float32 results by rounding: a record
+    of one ECS period (100 Hz records) gave other cycles than a record of several."""
+    ys = jax.eval_shape(lambda c: f(c, None)[1], carry)
+    ys = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape, s.dtype), ys)
+
+    def body(i, cy):
+        c, y = f(cy[0], None)
+        return c, jax.tree.map(lambda a, b: lax.dynamic_update_index_in_dim(a, b, i, 0), cy[1], y)
+    return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n)), body, (carry, ys))
+
+
+def tiling(per_dev, devs, tile_rows):
+    """(rows per device, rows per tile or None): the rows padded to a whole number of equal
+    tiles of at most tile_rows (at least 2 rows each, as a batch: see simulate)."""
+    if tile_rows is None:
+        tile_rows = TILE_ROWS_CPU if devs[0].platform == "cpu" else None
+    elif isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 2:
+        raise ValueError(f"tile_rows: expected an integer of at least 2, got {tile_rows!r}")
+    if tile_rows is None:
+        return per_dev, None
+    n = -(-per_dev // tile_rows)
+    tile = -(-per_dev // n)
+    return n * tile, tile
+
+
+def pad_rows(tree, n):
+    """Repeat the last scenario n times (fills the batch to a multiple of the devices)."""
+    if n == 0:
+        return tree
+    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)

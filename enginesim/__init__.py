@@ -2,7 +2,7 @@
 engine control software. See README.md and docs/."""
 from . import faults
 from .catalog import list_engines, load_engine
-from .driver import simulate
+from .sim import simulate
 from .execution.devices import configure
 from .records import Window
 from .results import Results, StoredResults, open_results

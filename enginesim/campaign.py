@@ -20,7 +20,7 @@ from fnmatch import fnmatchcase
 from pathlib import Path
 
 from . import faults as flt
-from . import driver, limits
+from . import limits, sim
 from .catalog import load_engine
 from .controllers import REFERENCE_ENTRY, ControllerSpec, parse_table, reference_spec
 from .ecs.reference import ECSSettings
@@ -29,7 +29,7 @@ from .scenario import Command, Initial, Load, Scenario, ScenarioError
 from .spec import EngineFileError
 from .tomltypes import coerce, is_number
 
-MODES = ("auto", *driver.MODES)     # auto: fused for a fusable controller, host for any other
+MODES = ("auto", *sim.MODES)     # auto: fused for a fusable controller, host for any other
 DTYPES = ("float32", "float64")
 FAULT_KINDS = {t.__name__: t for t in flt.FAULT_TYPES} | {"PropellerEmergence": flt.PropellerEmergence}
 FAULT_CLASSES = {t.__name__ for t in flt.FAULT_TYPES}     # what a fault:<Kind> anchor may name
@@ -516,7 +516,7 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
 def _names(settings, specs, reference=True) -> tuple[set, set]:
     """Signals (timeseries and cycle columns) and event codes the campaign's runs can have,
     with the reference ECS's status and alarms where it is the controller."""
-    from .driver import event_codes, signal_names
+    from .sim import event_codes, signal_names
     from .requirements import DERIVED_CYCLE_SIGNALS
     signals, events = set(DERIVED_CYCLE_SIGNALS), set()
     for spec in specs.values():

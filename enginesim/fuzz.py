@@ -175,7 +175,7 @@ class Falsifier:
     def evaluate(self, cands: list[Candidate]) -> pd.DataFrame:
         """Simulate and judge; one row per candidate: objective (lowest margin / scale),
         its requirement and raw margin, plus the candidate."""
-        from .driver import simulate
+        from .sim import simulate
         s = self.campaign.settings
         rows = []
         for engine in dict.fromkeys(c.base.engine for c in cands):

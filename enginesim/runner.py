@@ -143,7 +143,7 @@ class _Progress:
 @dataclass(frozen=True)
 class UnderTest:
     """The ECS under test of a run, loaded: its spec, one controller per engine, the mode it
-    runs in, its identity for the manifest and what it declared (`driver.Probe.names`)."""
+    runs in, its identity for the manifest and what it declared (`sim.Probe.names`)."""
     spec: ctl.ControllerSpec
     controllers: dict
     mode: str
@@ -157,7 +157,7 @@ def load_under_test(campaign: Campaign, specs: dict, *, mode=None, controller=No
     pairs) for every engine, resolve the mode (auto: fused for a fusable controller, host
     for any other), try it once and check the requirements' names against what it
     declares. Every problem is one line (ControllerError, RunError, CampaignError)."""
-    from .driver import event_codes, probe_controller, signal_names
+    from .sim import event_codes, probe_controller, signal_names
     from .requirements import DERIVED_CYCLE_SIGNALS
     s = campaign.settings
     cs = campaign.controller.overridden(controller, settings)
@@ -433,7 +433,7 @@ def _clear_parts(out: Path, key: str) -> None:
 
 
 def _run_batch(campaign, out, key, group, spec, shape, mode, devices, progress, controller):
-    from .driver import simulate
+    from .sim import simulate
     s = campaign.settings
     scenarios = [e.scenario for e in group]
     kw = dict(dt_s=s.dt_s, ecs_period_s=s.ecs_period_s, record_hz=s.record_hz, mode=mode, devices=devices,
@@ -481,7 +481,7 @@ def _error_row(sc, detail: str, stage: str = "crash") -> dict:
 
 
 def _one_by_one(spec, scenarios, out, key, kw):
-    from .driver import simulate
+    from .sim import simulate
     parts, errors = {n: [] for n in TABLES}, {}
     for i, sc in enumerate(scenarios):
         try:
@@ -646,7 +646,7 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None, lock: boo
     cycles = read_parquet(out / "cycles.parquet")
     if campaign.unchecked:
         # requirements for a controller loaded at run time: against what was stored
-        from .driver import event_codes
+        from .sim import event_codes
         from .requirements import DERIVED_CYCLE_SIGNALS
         names = manifest.get("controller_names") or {}
         signals = set(ts.columns) | set(cycles.columns) | set(DERIVED_CYCLE_SIGNALS)

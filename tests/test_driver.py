@@ -71,7 +71,7 @@ def test_result_tables_use_the_design_names(results):
 
 
 def test_equal_shape_runs_reuse_the_compiled_program():
-    from enginesim.driver import _fused_chunk
+    from enginesim.sim.fused import fused_chunk as _fused_chunk
 
     def batch(tag, speed):
         return [es.Scenario(name=f"{tag}{i}", duration_s=1.0, initial=es.Initial(speed_rpm=speed), seed=i,

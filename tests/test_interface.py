@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from enginesim import cli, plant
-from enginesim.driver import example_sensors
+from enginesim.sim import example_sensors
 from enginesim.interface import Interface, document, flat_names
 
 DOC = Path(__file__).parents[1] / "docs" / "interface.md"

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import enginesim as es
-from enginesim import driver
+from enginesim.sim import host as sim_host
+from enginesim.sim import run as sim_run
 from enginesim import host_adapter
 
 
@@ -45,9 +46,9 @@ def _capture(monkeypatch, mode, n_dev):
         monkeypatch.setattr(mod, name, call)
 
     if mode == "fused":
-        recorder(driver, "_fused_chunk", stop=True)
+        recorder(sim_run, "fused_chunk", stop=True)
     else:
-        recorder(driver, "_host_period", stop=False)
+        recorder(sim_host, "_host_period", stop=False)
         recorder(host_adapter, "_fusable_step", stop=True)
     with pytest.raises(_Captured):
         es.simulate("x62df", _scenarios(), mode=mode, devices=n_dev)
@@ -59,7 +60,7 @@ def test_every_program_of_a_run_lowers_for_cuda(monkeypatch, mode, n_dev):
     if len(jax.devices("cpu")) < n_dev:
         pytest.skip(f"{n_dev} CPU devices needed")
     seen = _capture(monkeypatch, mode, n_dev)
-    assert set(seen) == ({"_fused_chunk"} if mode == "fused" else {"_host_period", "_fusable_step"})
+    assert set(seen) == ({"fused_chunk"} if mode == "fused" else {"_host_period", "_fusable_step"})
     for name, (fn, args, kwargs) in seen.items():
         if "tile" in kwargs:
             kwargs = {**kwargs, "tile": None}

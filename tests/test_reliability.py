@@ -130,8 +130,8 @@ def test_a_full_disk_is_one_line_and_a_resume_after_freeing_space_loses_nothing(
     f, ref = whole
     from enginesim import results
     sims = []
-    real_sim = __import__("enginesim.driver", fromlist=["simulate"]).simulate
-    monkeypatch.setattr("enginesim.driver.simulate", lambda *a, **k: sims.append(1) or real_sim(*a, **k))
+    real_sim = __import__("enginesim.sim", fromlist=["simulate"]).simulate
+    monkeypatch.setattr("enginesim.sim.simulate", lambda *a, **k: sims.append(1) or real_sim(*a, **k))
     full = _Full(results.write_parquet, 5)
     monkeypatch.setattr(results, "write_parquet", full)
     monkeypatch.setattr(runner, "write_parquet", full)

@@ -145,7 +145,8 @@ def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32, 
     ring's wrap (ring of 101: steps 100-109, and a 150-step period that visits slots
     twice): row 1 is flagged and its state, feedback ring included, is bit for bit the
     state at the period's start, and stays so; row 0 runs on as with the good command."""
-    from enginesim import driver, plant
+    from enginesim import plant
+    from enginesim.sim import period as driver
     batch = es.make_batch(x62, params32, [es.Scenario(name=n, duration_s=1.0, **WARM) for n in "ab"])
     table = {"t_s": batch.commands.t_s, **batch.commands.values, "soi_offsets_deg": batch.commands.soi_offsets_deg,
              "bus_loss": batch.bus_loss}
@@ -158,9 +159,9 @@ def test_a_failed_row_goes_back_to_its_state_at_the_period_start(x62, params32, 
     hl = driver.Health(failed=np.zeros(2, bool), fail_step=np.zeros(2, np.int32), fail_cmd=good,
                        cmd_bad=np.zeros(2, np.int32))
     cyc = np.full((2, 4, x62.n_cyl, driver.N_CYC), np.nan, np.float32)
-    period = jax.jit(lambda c, cmd: driver._period(params32, batch.scen, table, c, cmd, n_ecs,
+    period = jax.jit(lambda c, cmd: driver.period(params32, batch.scen, table, c, cmd, n_ecs,
                                                    driver.WindowLayout((), ()), ())[0])
-    carry = driver._primed(params32, batch.scen, (batch.state, hl, (), cyc))
+    carry = driver.primed(params32, batch.scen, (batch.state, hl, (), cyc))
     for _ in range(warm):
         carry = period(carry, good)
     start = carry[0]
@@ -274,7 +275,7 @@ def test_streamed_timeseries_equals_the_in_memory_one(fused, tmp_path):
 def test_sub_batches_give_the_same_results(fused):
     """max_batch 2: the four scenarios run as two sub-batches through one program; every
     table equals the single batch's, bit for bit."""
-    from enginesim.driver import _fused_chunk
+    from enginesim.sim.fused import fused_chunk as _fused_chunk
     res = es.simulate("x62df", mixed(), windows=[WIN], max_batch=2)
     size = _fused_chunk._cache_size()
     assert res.manifest()["max_batch"] == 2
@@ -297,7 +298,7 @@ def test_sub_batches_fit_the_devices_own_memory_where_they_report_it(x62):
     """The default sub-batch: a quarter of the machine's memory over the bytes a scenario
     needs, or of the devices' own memory (summed over them) where every device reports it
     and it is less; CPU devices report none."""
-    from enginesim import driver, plant
+    from enginesim import plant
     from enginesim.scenario import make_batch
     params = plant.make_params(x62)
     batch = make_batch(x62, params, mixed())

@@ -1,0 +1,66 @@
+"""Fused mode: the controller traced into the plant's scan, a chunk of records per
+dispatch, each device running its own rows in tiles."""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax.sharding import PartitionSpec
+
+from ..commands import CommandFrame, first_bad
+from ..execution import by_tiles, opaque_scan
+from ..records import plant_frame
+from .period import flag_commands, period, primed, ring_saved, where_b
+from .calls import sample, status_of, stepped
+
+
+@partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout", "tile", "mesh"))
+def fused_chunk(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
+                per_record, n_ecs, layout, tile=None, mesh=None):
+    """n_records records of per_record ECS periods. On several devices (`mesh`) each runs
+    its own rows as an independent program (shard_map): the batch-wide program GSPMD made
+    of it exchanged data between the devices every ECS period (the batch's time from row 0,
+    the cycle ring's scatter), so each device waited for the other. Each device runs its
+    rows `tile` at a time (`execution.by_tiles`)."""
+    run = by_tiles(partial(_fused_rows, controller=controller, n_records=n_records, per_record=per_record,
+                           n_ecs=n_ecs, layout=layout), tile, out_axes=(0, 1), carried=(0, 5))
+    if mesh is None:
+        return run(params, scen, table, template, load_scale, win_start, carry)
+    rows = PartitionSpec("batch")
+    return jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec(),) + (rows,) * 6,
+                         out_specs=(rows, PartitionSpec(None, "batch")), check_vma=False)(
+        params, scen, table, template, load_scale, win_start, carry)
+
+
+
+def _fused_rows(params, scen, table, template, load_scale, win_start, carry, controller, n_records,
+                per_record, n_ecs, layout):
+    plant_carry = primed(params, scen, carry[0])
+    carry = (plant_carry, ring_saved(plant_carry[0], n_ecs)) + tuple(carry[1:])
+
+    frame = CommandFrame.of(template)
+    nominal = frame.merge(template, template, load_scale)
+
+    def ecs_period(carry, _):
+        plant_carry, saved, ctrl, cmd = carry
+        plant_carry, x, relief, t = period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start,
+                                           saved)
+        ctrl, new = stepped(controller, ctrl, x, t)
+        cmd = frame.merge(template, new, load_scale)
+        # a scenario whose commands are not finite stops there (an error of the controller's);
+        # the plant holds the nominal frame for it, so nothing non-finite enters the step
+        bad = first_bad(cmd)
+        state, hl, bufs, cyc = plant_carry
+        plant_carry = (state, flag_commands(hl, bad, state.step), bufs, cyc)
+        cmd = where_b(bad != 0, nominal, cmd)
+        return (plant_carry, ring_saved(plant_carry[0], n_ecs), ctrl, cmd), relief
+
+    def record(carry, _):
+        carry, relief = opaque_scan(ecs_period, carry, per_record)
+        (state, hl, _, _), _, ctrl, cmd = carry
+        frame = jax.vmap(lambda s: plant_frame(params, s))(state)
+        return carry, sample(frame, cmd, status_of(controller, ctrl), jnp.any(relief, axis=0), hl.failed)
+
+    carry, records = opaque_scan(record, carry, n_records)
+    return (carry[0],) + carry[2:], records

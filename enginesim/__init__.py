@@ -2,7 +2,7 @@
 engine control software. See README.md and docs/."""
 from . import faults
 from .catalog import list_engines, load_engine
-from .sim import simulate
+from .sim import Execution, Recording, Timing, simulate
 from .execution.devices import configure
 from .records import Window
 from .results import Results, StoredResults, open_results
@@ -13,4 +13,4 @@ from .spec import EngineFileError, EngineSpec, parse_engine
 __version__ = "0.1.0"
 __all__ = ["load_engine", "list_engines", "parse_engine", "EngineSpec", "EngineFileError",
            "Scenario", "Initial", "Command", "Load", "ScenarioError", "ScenarioBatch", "BatchShape", "make_batch",
-           "faults", "simulate", "configure", "Results", "StoredResults", "open_results", "Window", "__version__"]
+           "faults", "simulate", "Timing", "Recording", "Execution", "configure", "Results", "StoredResults", "open_results", "Window", "__version__"]

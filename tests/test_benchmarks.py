@@ -48,3 +48,26 @@ def test_mixed_batch_spreads_speed_crank_and_seed_and_is_valid():
         assert mixed == scenarios(spec, 8, 1.0, "mixed")            # deterministic
         for s in mixed + warm:
             s.validate(spec)                                        # cranks 0-360, speeds within limits
+
+
+HLO = """HloModule jit_{mod}, is_scheduled=true
+FileNames
+1 "{src}"
+StackFrames
+1 {{file_location_id=1}}
+
+%fused (p: f32[4]) -> f32[4] {{
+  %p = f32[4]{{0}} parameter(0), metadata={{op_name="{src}:3" stack_frame_id=1}}
+  ROOT %m = f32[4]{{0}} {op}(%p, %p), metadata={{op_name="mul" source_file="{src}"}}
+}}
+"""
+
+
+def test_program_fingerprint_ignores_where_the_source_is_and_sees_the_work():
+    """program_hash: two dumps of the same program from modules of other names and files
+    fingerprint alike; a different operation does not."""
+    from program_hash import fingerprint
+    a = fingerprint(HLO.format(mod="_fused_chunk", src="enginesim/driver.py", op="multiply"))
+    b = fingerprint(HLO.format(mod="fused_chunk", src="enginesim/sim/fused.py", op="multiply"))
+    c = fingerprint(HLO.format(mod="fused_chunk", src="enginesim/sim/fused.py", op="add"))
+    assert a == b and a != c and "multiply" in a and "driver" not in a

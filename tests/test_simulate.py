@@ -352,3 +352,22 @@ def test_rows_are_padded_to_equal_tiles(per_dev, limit, expect):
 def test_bad_tile_rows_is_one_clear_error():
     with pytest.raises(es.ScenarioError, match="tile_rows: expected an integer of at least 2, got 1"):
         es.simulate("x62df", mixed()[:1], tile_rows=1)
+
+
+def test_options_come_in_groups_or_as_keywords():
+    """simulate's options: three typed groups (es.Timing, es.Recording, es.Execution), each
+    field also a keyword of its own; a field given both ways, a group of the wrong type and
+    an unknown keyword are one clear error each, before any work."""
+    from enginesim.sim.plan import options
+    t, r, e = options(es.Timing(dt_s=2e-3), None, es.Execution(mode="host"), {"record_hz": 10.0, "out_part": "p"})
+    assert (t, r, e) == (es.Timing(dt_s=2e-3, record_hz=10.0), es.Recording(out_part="p"), es.Execution(mode="host"))
+    assert options(keywords={"mode": "host", "tile_rows": 4})[2] == es.Execution(mode="host", tile_rows=4)
+    sc = [es.Scenario(name="a", duration_s=0.1)]
+    with pytest.raises(es.ScenarioError, match=r"^dt_s: given both as a keyword and in timing$"):
+        es.simulate("x62df", sc, timing=es.Timing(dt_s=2e-3), dt_s=1e-3)
+    with pytest.raises(es.ScenarioError, match=r"^execution: expected es.Execution, got dict$"):
+        es.simulate("x62df", sc, execution={"mode": "host"})
+    with pytest.raises(TypeError, match="unexpected keyword argument 'record_rate'"):
+        es.simulate("x62df", sc, record_rate=10.0)
+    with pytest.raises(es.ScenarioError, match=r"^mode: expected one of fused, host"):
+        es.simulate("x62df", sc, execution=es.Execution(mode="hosted"))

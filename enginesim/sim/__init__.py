@@ -4,7 +4,8 @@ the cycle collection (`cycles`), the controller's calls (`calls`) and what a run
 record, found without running it (`probe`). docs/design.md "Data flow"."""
 from .period import N_CYC
 from .probe import Probe, event_codes, example_sensors, probe_controller, signal_names
-from .run import DTYPES, MODES, simulate
+from .plan import DTYPES, MODES, Execution, Recording, RunPlan, Timing
+from .run import simulate
 
-__all__ = ["simulate", "MODES", "DTYPES", "N_CYC", "Probe", "event_codes", "example_sensors", "probe_controller",
-           "signal_names"]
+__all__ = ["simulate", "Timing", "Recording", "Execution", "RunPlan", "MODES", "DTYPES", "N_CYC", "Probe", "event_codes",
+           "example_sensors", "probe_controller", "signal_names"]

@@ -5,14 +5,15 @@ from __future__ import annotations
 from functools import partial
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from jax.sharding import PartitionSpec
 
 from ..commands import CommandFrame, first_bad
-from ..execution import by_tiles, opaque_scan
+from ..execution import by_tiles, opaque_scan, placement, replicated, shard
 from ..records import plant_frame
 from .period import flag_commands, period, primed, ring_saved, where_b
-from .calls import sample, status_of, stepped
+from .calls import TRACER_ERRORS, not_pure, sample, status_of, stepped
 
 
 @partial(jax.jit, static_argnames=("controller", "n_records", "per_record", "n_ecs", "layout", "tile", "mesh"))
@@ -64,3 +65,35 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
 
     carry, records = opaque_scan(record, carry, n_records)
     return (carry[0],) + carry[2:], records
+
+
+def fused_loop(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, take, bar):
+    """Fused mode over a sub-batch (`run.RunPlan`, `period.Rows`): chunk after chunk of
+    records, the next dispatched before this one's records are read, so the host copies
+    and tables them while the devices run (dispatch is asynchronous). Returns the plant
+    carry, the controller state and the controller's errors (none in fused mode)."""
+    sharding, mesh = placement(run.devs)
+    scen, table, template_b, load, win_start, plant_carry, ctrl, inputs = shard(
+        (*rows, plant_carry, ctrl, inputs), sharding)
+    # the engine's parameters committed to every device once, not copied there per call
+    params = shard(params, replicated(run.devs))
+    carry, pending, done = (plant_carry, ctrl, inputs), None, 0
+
+    def collect(first, rec, ring, counts):
+        take(first, jax.tree.map(np.asarray, rec))
+        cycles.take(ring, counts)
+        bar(min(first + run.n_chunk, run.n_total))
+
+    while done < run.n_total:
+        try:
+            carry, rec = fused_chunk(params, scen, table, template_b, load, win_start, carry,
+                                     controller=controller, n_records=run.n_chunk, per_record=run.per_record,
+                                     n_ecs=run.n_ecs, layout=run.layout, tile=run.tile, mesh=mesh)
+        except TRACER_ERRORS as e:        # traced at the first call: the controller is not JAX
+            raise not_pure(controller, e) from None
+        if pending:
+            collect(*pending)
+        pending = (done, rec, carry[0][3], carry[0][0].cycle.cycles)
+        done += run.n_chunk
+    collect(*pending)
+    return carry[0], carry[1], {}

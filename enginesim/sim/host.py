@@ -67,11 +67,14 @@ def _host_rows(params, rows, carry, cmd_in, saved, n_ecs, layout, packers):
 
 
 
-def host_loop(params, controller, ctrl, scen, table, template_b, load, win_start, plant_carry, n_total,
-              per_record, n_ecs, layout, bar, n_chunk, cycles, take, tile, devs):
+def host_loop(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, take, bar):
     """Host mode: per ECS period one compiled dispatch, then the controller through the
     host adapter (one array each way). The arrays come in and the plant carry goes out on
-    the host (NumPy). Returns the plant carry and the adapter (its controller errors)."""
+    the host (NumPy). Returns the plant carry, the controller state and the controller's
+    errors (`HostAdapter.errors`). Arguments as `fused.fused_loop`'s."""
+    scen, table, template_b, load, win_start = rows
+    n_total, per_record, n_ecs, layout, n_chunk, tile = (run.n_total, run.per_record, run.n_ecs, run.layout,
+                                                         run.n_chunk, run.tile)
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
     fdt = np.dtype(params.dt_s.dtype)
@@ -87,8 +90,8 @@ def host_loop(params, controller, ctrl, scen, table, template_b, load, win_start
     param_b, rows_b, carry_b = (Bundle.of(params, batched=False), Bundle.of((scen, table, win_start)),
                                 Bundle.of(plant_carry))
     packers = HostPacking(adapter.commands, out_packer, param_b, rows_b, carry_b)
-    sharding, mesh = placement(devs)
-    params_p = shard(param_b.pack(host(params)), replicated(devs))
+    sharding, mesh = placement(run.devs)
+    params_p = shard(param_b.pack(host(params)), replicated(run.devs))
     rows_p, carry_p = shard((rows_b.pack(host((scen, table, win_start))), carry_b.pack(host(plant_carry))),
                             sharding)
     dt = float(params.dt_s)
@@ -118,4 +121,4 @@ def host_loop(params, controller, ctrl, scen, table, template_b, load, win_start
                 cycles.take(plant_carry[3], plant_carry[0].cycle.cycles)
                 done += len(samples)
                 samples = []
-    return plant_carry, adapter
+    return plant_carry, ctrl, adapter.errors

@@ -6,6 +6,8 @@ from __future__ import annotations
 import dataclasses
 from functools import partial
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,6 +47,16 @@ def flag_commands(hl: Health, bad, step, xp=jnp) -> Health:
     return dataclasses.replace(hl, failed=hl.failed | newly, fail_step=xp.where(newly, step, hl.fail_step),
                                cmd_bad=xp.where(newly, bad, hl.cmd_bad).astype(np.int32))
 
+
+
+class Rows(NamedTuple):
+    """A sub-batch's per-row constants (B leading): scenario params, the command table, the
+    commands' template frame, the load scale and the crank windows' start steps."""
+    scen: object
+    table: dict
+    template: object
+    load: object
+    win_start: tuple
 
 
 @dataclasses.dataclass(frozen=True)

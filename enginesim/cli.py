@@ -8,7 +8,7 @@ import os
 import sys
 
 from .catalog import list_engines, load_engine
-from .campaign import MODES, CampaignError
+from .testbench.campaign import MODES, CampaignError
 from .spec import EngineFileError
 from .jaxmode import entry
 
@@ -75,7 +75,7 @@ def _positive(text):
 
 
 def _finish(outcome) -> int:
-    from .summary import requirement_table
+    from .testbench.summary import requirement_table
     s = outcome.scenarios.status.value_counts().to_dict()
     print(requirement_table(outcome.verdicts))
     if not len(outcome.scenarios):
@@ -92,7 +92,7 @@ def _finish(outcome) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .runner import RunError, parse_shard, run_campaign
+    from .testbench.runner import RunError, parse_shard, run_campaign
     shard = parse_shard(args.shard) if args.shard else None
     client = None
     if args.scheduler:
@@ -130,25 +130,25 @@ def _cmd_interface(args) -> int:
 
 
 def _cmd_judge(args) -> int:
-    from .campaign import load_campaign
-    from .runner import judge_dir
+    from .testbench.campaign import load_campaign
+    from .testbench.runner import judge_dir
     return _finish(judge_dir(args.dir, load_campaign(args.campaign) if args.campaign else None))
 
 
 def _cmd_merge(args) -> int:
-    from .runner import merge
+    from .testbench.runner import merge
     return _finish(merge(args.out, args.shards))
 
 
 def _cmd_show(args) -> int:
-    from .summary import show
+    from .testbench.summary import show
     print(show(args.dir, n_worst=args.worst))
     return 0
 
 
 def _cmd_diff(args) -> int:
-    from .summary import diff
-    from .runner import RunError
+    from .testbench.summary import diff
+    from .testbench.runner import RunError
     for name, v in (("--tol", args.tol), ("--abs-tol", args.abs_tol)):
         if not v >= 0:
             raise RunError(f"{name}: expected a number >= 0, got {v:g}")
@@ -160,8 +160,8 @@ def _cmd_diff(args) -> int:
 def _cmd_fuzz(args) -> int:
     from pathlib import Path
 
-    from .campaign import load_campaign
-    from .fuzz import fuzz, write_report
+    from .testbench.campaign import load_campaign
+    from .testbench.fuzz import fuzz, write_report
     from .testing.space import FAULT_KINDS
     campaign = load_campaign(args.campaign)
     kinds = tuple(k.strip() for k in args.kinds.split(",")) if args.kinds else None
@@ -186,7 +186,7 @@ def _cmd_fuzz(args) -> int:
 def _cmd_plot(args) -> int:
     import matplotlib
     matplotlib.use("Agg")   # no display in CI: never pick a GUI backend
-    from .plotfiles import write_plots
+    from .analysis.plotfiles import write_plots
     nothing = not (args.signal or args.pmax or args.timeline or args.margins or args.heatmap)
     for path in write_plots(args.dir, args.out, scenarios=args.scenario, signals=args.signal or
                             (["speed_rpm"] if nothing else []), color_by=args.color_by, pmax=args.pmax,
@@ -200,9 +200,9 @@ def _cmd_report(args) -> int:
     matplotlib.use("Agg")
     from pathlib import Path
 
-    from .report import write
+    from .analysis.report import write
     from .results import existing_parent
-    from .runner import RunError
+    from .testbench.runner import RunError
     if args.out:
         out = Path(args.out)
         if out.is_dir():
@@ -318,7 +318,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from .execution.devices import enable_compilation_cache
     enable_compilation_cache()
-    from .runner import RunError
+    from .testbench.runner import RunError
     from .scenario import ScenarioError
     from .analysis import AnalysisError
     import warnings

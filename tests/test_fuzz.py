@@ -12,7 +12,7 @@ import pytest
 from enginesim import faults as flt
 from enginesim.campaign import load_campaign, parse_campaign, scenario_from_table, scenario_to_table
 from enginesim.fuzz import _scale, _simpler, fuzz, write_report
-from enginesim.requirements import Requirement
+from enginesim.testbench.requirements import Requirement
 from enginesim.testing import FaultSpace
 
 DATA = Path(__file__).parent.parent / "campaigns"

@@ -215,7 +215,7 @@ def test_workers_that_cannot_see_the_results_directory_are_one_line(tmp_path):
 def test_the_revolution_speed_counts_revolutions_so_a_missing_row_cannot_halve_it():
     import numpy as np
 
-    from enginesim.requirements import revolution_speed
+    from enginesim.testbench.requirements import revolution_speed
     t = np.array([1.0, 1.6, 2.2, 3.4, 4.0])        # a row (2.8 s) missing
     np.testing.assert_allclose(revolution_speed(t, [5, 6, 7, 9, 10]), [100.0, 100.0, 100.0, 100.0, 100.0])
     np.testing.assert_allclose(revolution_speed(t)[3], 50.0)          # what counting rows gave

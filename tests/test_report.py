@@ -10,7 +10,7 @@ import html5lib
 import pytest
 from sweep_results import tiny_results
 
-from enginesim import report
+from enginesim.analysis import report
 from enginesim.cli import main
 
 FAILED = ["ccm1_60rpm", "ccm2_60rpm"]

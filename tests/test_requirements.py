@@ -17,7 +17,7 @@ import rtamt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from enginesim.requirements import (
+from enginesim.testbench.requirements import (
     COLUMNS,
     DERIVED_CYCLE_SIGNALS,
     KINDS,

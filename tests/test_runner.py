@@ -16,7 +16,7 @@ import xmlschema
 
 from enginesim.campaign import CampaignError, parse_campaign
 from enginesim.runner import RunError, counts, exit_code, judge_dir, merge, run_campaign
-from enginesim.summary import diff, show
+from enginesim.testbench.summary import diff, show
 
 CAMPAIGN = """
 [campaign]
@@ -222,7 +222,8 @@ def test_known_failure_keeps_the_night_green_and_its_unexpected_pass_turns_it_re
     assert root.find("./testsuite[@name='warm_60']/testcase[@name='below_70']/failure").get("type") == "xpass"
     assert int(root.get("failures")) == int((res.verdicts.verdict == "xpass").sum()) >= 1
     assert "warm_60 / below_70: passed where a failure is known" in show(both)
-    from enginesim import analysis, report
+    from enginesim import analysis
+    from enginesim.analysis import report
     worst = analysis.scenario_verdicts(both)
     assert worst["warm_60"] == "xpass" and worst["warm_65"] == "xfail"
     assert "warm_60" in report.failed_scenarios(both) and "warm_65" not in report.failed_scenarios(both)

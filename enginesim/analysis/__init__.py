@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .requirements import DERIVED_CYCLE_SIGNALS, revolution_speed
+from ..testbench.requirements import DERIVED_CYCLE_SIGNALS, revolution_speed
 
 VERDICT_COLUMNS = ("scenario", "requirement", "kind", "signal", "verdict", "margin", "unit", "t_s", "message")
 # worst first: a scenario's verdict is the worst of its requirements' (and "error" if it
@@ -93,7 +93,7 @@ def tables(results) -> Tables:
     an `es.open_results` / `es.simulate` object."""
     if isinstance(results, Tables):
         return results
-    from .results import open_results, read_parquet
+    from ..results import open_results, read_parquet
     if isinstance(results, (str, Path)):
         p = Path(results)
         if not (p / "manifest.json").is_file():
@@ -133,8 +133,8 @@ def campaign_of(results):
     t = tables(results)
     if t.path is None or not (t.path / "campaign.toml").is_file():
         return None
-    from .campaign import CampaignError, parse_campaign
-    from .spec import EngineFileError
+    from ..testbench.campaign import CampaignError, parse_campaign
+    from ..spec import EngineFileError
     src = t.path / "campaign.toml"
     try:
         return parse_campaign(src.read_text(), source=str(src), base=Path(t.manifest.get("campaign_file", src)).parent)

@@ -13,9 +13,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import analysis, plots
-from .analysis import AnalysisError
-from .requirements import VERDICTS, shown_verdicts
+from .. import analysis
+
+from . import plots
+from . import AnalysisError
+from ..testbench.requirements import VERDICTS, shown_verdicts
 
 MAX_PLOTTED = 40          # failed scenarios with plots; the rest are listed, still by name
 MAX_EVENT_ROWS = 400
@@ -149,12 +151,12 @@ def render(results, n_worst: int = 15) -> str:
 
 
 def _requirement_counts(v: pd.DataFrame) -> pd.DataFrame:
-    from .runner import counts
+    from ..testbench.runner import counts
     return counts(v)
 
 
 def _worst(v: pd.DataFrame, n: int) -> pd.DataFrame:
-    from .runner import worst
+    from ..testbench.runner import worst
     w = worst(v, n)
     return pd.DataFrame({"scenario": w.scenario, "requirement": w.requirement, "verdict": w.verdict,
                          "margin": [_num(x, u) for x, u in zip(w.margin, w.unit)], "t_s": w.t_s,

@@ -56,9 +56,9 @@ from fnmatch import fnmatchcase
 import numpy as np
 import pandas as pd
 
-from . import limits
-from .tomltypes import coerce, is_number
-from .units import unit_of
+from .. import limits
+from ..tomltypes import coerce, is_number
+from ..units import unit_of
 
 KINDS = ("always", "eventually", "recovers", "never", "event_within")
 SIGNAL_KINDS = ("always", "eventually", "recovers")

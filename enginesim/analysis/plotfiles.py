@@ -6,8 +6,10 @@ import re
 from fnmatch import fnmatchcase
 from pathlib import Path
 
-from . import analysis, plots
-from .analysis import AnalysisError
+from .. import analysis
+
+from . import plots
+from . import AnalysisError
 
 
 def _file_name(text: str) -> str:

@@ -15,7 +15,7 @@ import pytest
 
 import enginesim as es
 from enginesim.sim import host as sim_host
-from enginesim.sim import run as sim_run
+from enginesim.sim import fused as sim_fused
 from enginesim import host_adapter
 
 
@@ -46,7 +46,7 @@ def _capture(monkeypatch, mode, n_dev):
         monkeypatch.setattr(mod, name, call)
 
     if mode == "fused":
-        recorder(sim_run, "fused_chunk", stop=True)
+        recorder(sim_fused, "fused_chunk", stop=True)
     else:
         recorder(sim_host, "_host_period", stop=False)
         recorder(host_adapter, "_fusable_step", stop=True)

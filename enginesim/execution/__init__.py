@@ -7,7 +7,7 @@ way it does"): how a batch of plant steps runs fast on the machine at hand.
 - `packing`: pytrees as one array per dtype between host and devices (host mode);
 - `devices`: the CPU device count, the batch's sharding over devices, memory sizing.
 
-The plant knows none of this; the driver (`enginesim.driver`) puts it together.
+The plant knows none of this; `enginesim.sim` (es.simulate) puts it together.
 """
 from .devices import (batch_sharding, configure_cpu_devices, enable_compilation_cache, fitting_batch, pick_devices,
                       placement, replicated, return_free_memory, shard)

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import enginesim as es
-from enginesim.controllers import ControllerSpec, build
+from enginesim.ecs.controllers import ControllerSpec, build
 
 ROOT = Path(__file__).parents[1]
 

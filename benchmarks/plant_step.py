@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 import enginesim as es
 from enginesim.execution.devices import configure_cpu_devices
-from enginesim.demo import fixed_fuel_program
+from enginesim.sim.demo import fixed_fuel_program
 
 # a script, so its process is the package's: 64-bit mode for the float64 runs' arrays made
 # outside the package's calls, one CPU device per core before anything starts JAX

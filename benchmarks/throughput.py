@@ -43,7 +43,7 @@ from enginesim.execution import Layout, batch_gate, lastwise
 from enginesim.execution.devices import batch_sharding, configure_cpu_devices, pick_devices, shard
 from enginesim.execution.gate import axis_of
 from enginesim.ecs import ReferenceECS
-from enginesim.records import controller_inputs
+from enginesim.sim.records import controller_inputs
 
 # a script, so its process is the package's: 64-bit mode for the float64 runs' arrays made
 # outside the package's calls, one CPU device per core before anything starts JAX

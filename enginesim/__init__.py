@@ -1,13 +1,13 @@
 """enginesim: a vectorised batch simulator of large two-stroke marine engines for testing
 engine control software. See README.md and docs/."""
-from . import faults
+from .sim import faults
 from .catalog import list_engines, load_engine
 from .sim import Execution, Recording, Timing, simulate
 from .execution.devices import configure
-from .records import Window
-from .results import Results, StoredResults, open_results
-from .scenario import (BatchShape, Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,
-                       make_batch)
+from .sim.records import Window
+from .sim.results import Results, StoredResults, open_results
+from .sim.scenario import (BatchShape, Command, Initial, Load, Scenario, ScenarioBatch, ScenarioError,
+                           make_batch)
 from .spec import EngineFileError, EngineSpec, parse_engine
 
 __version__ = "0.1.0"

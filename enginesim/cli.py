@@ -29,7 +29,7 @@ def _cmd_engines(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from .demo import steady_state
+    from .sim.demo import steady_state
     from .limits import DT_S
     spec = load_engine(args.engine)
     if not 0 < args.seconds <= 3600:
@@ -116,7 +116,7 @@ def _cmd_run(args) -> int:
 
 
 def _settings(args) -> tuple:
-    from .controllers import parse_setting
+    from .ecs.controllers import parse_setting
     try:
         return tuple(parse_setting(t) for t in args.controller_setting or ())
     except ValueError as e:
@@ -124,7 +124,7 @@ def _settings(args) -> tuple:
 
 
 def _cmd_interface(args) -> int:
-    from .interface import interface
+    from .ecs.interface import interface
     print(interface(args.engine).render(args.format), end="")
     return 0
 
@@ -201,7 +201,7 @@ def _cmd_report(args) -> int:
     from pathlib import Path
 
     from .analysis.report import write
-    from .results import existing_parent
+    from .sim.results import existing_parent
     from .testbench.runner import RunError
     if args.out:
         out = Path(args.out)
@@ -319,7 +319,7 @@ def main(argv=None) -> int:
     from .execution.devices import enable_compilation_cache
     enable_compilation_cache()
     from .testbench.runner import RunError
-    from .scenario import ScenarioError
+    from .sim.scenario import ScenarioError
     from .analysis import AnalysisError
     import warnings
     try:

@@ -74,7 +74,7 @@ _STEADY = {}
 @pytest.fixture(scope="session")
 def steady():
     """steady(engine_name, mode) -> demo.SteadyState, computed once per session."""
-    from enginesim.demo import steady_state
+    from enginesim.sim.demo import steady_state
 
     def get(name, mode="diesel"):
         if (name, mode) not in _STEADY:

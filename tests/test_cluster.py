@@ -11,9 +11,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from enginesim.campaign import parse_campaign  # noqa: E402
-from enginesim import runner  # noqa: E402
-from enginesim.runner import run_campaign  # noqa: E402
+from enginesim.campaign import parse_campaign
+from enginesim import runner
+from enginesim.runner import run_campaign
 from helpers import assert_same_results  # noqa: E402
 
 CAMPAIGN = parse_campaign("""

@@ -11,7 +11,7 @@ import pytest
 
 import enginesim as es
 from enginesim import plant
-from enginesim.commands import CommandFrame, first_bad
+from enginesim.sim.commands import CommandFrame, first_bad
 from enginesim.ecs import ReferenceECS
 from enginesim.ecs.protocol import ControllerError
 from helpers import Wrapping

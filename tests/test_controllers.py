@@ -16,7 +16,7 @@ import pytest
 
 from enginesim import cli
 from enginesim.campaign import CampaignError, parse_campaign
-from enginesim.controllers import ControllerSpec, tree_digest
+from enginesim.ecs.controllers import ControllerSpec, tree_digest
 from enginesim.runner import RunError, merge, run_campaign
 
 ROOT = Path(__file__).parents[1]
@@ -248,7 +248,7 @@ def test_an_installed_package_is_recorded_with_its_distribution_and_version(tmp_
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
                     "--target", str(target), str(ROOT / "examples" / "simple_ecs")], check=True,
                    capture_output=True)
-    code = ("import json, enginesim as es; from enginesim.controllers import ControllerSpec, build, identity; "
+    code = ("import json, enginesim as es; from enginesim.ecs.controllers import ControllerSpec, build, identity; "
             "cs = ControllerSpec(entry='simple_ecs:make'); spec = es.load_engine('x62df'); "
             "c = build(cs, spec, dt_s=1e-3, ecs_period_s=0.01, dtype='float32'); print(json.dumps(identity(cs, c)))")
     env = {**os.environ, "PYTHONPATH": str(target)}
@@ -268,7 +268,7 @@ def test_parsing_a_campaign_imports_nothing(tmp_path):
 
 
 def test_settings_from_the_command_line_are_toml_values():
-    from enginesim.controllers import parse_setting
+    from enginesim.ecs.controllers import parse_setting
     assert parse_setting("kp=0.5") == ("kp", 0.5) and parse_setting("on=true") == ("on", True)
     assert parse_setting("gains=[1, 2]") == ("gains", [1, 2]) and parse_setting("name=fast") == ("name", "fast")
     cs = ControllerSpec(entry="a:b").overridden(None, [("kp", 0.5)])

@@ -20,8 +20,8 @@ if shutil.which("cc") is None:
     pytest.skip("no C compiler to build the test FMUs", allow_module_level=True)
 
 import enginesim as es  # noqa: E402
-from enginesim import cli  # noqa: E402
-from enginesim.runner import run_campaign  # noqa: E402
+from enginesim import cli
+from enginesim.runner import run_campaign
 
 sys.path.insert(0, str(Path(__file__).parent / "fmu"))
 import build  # noqa: E402
@@ -236,7 +236,7 @@ def test_mapping_and_ignore_match_fmu_variables_to_the_interface(fmus, tmp_path,
 
 
 def test_an_fmu_that_writes_few_commands_is_warned_about_once(fmus, x62, recwarn):
-    from enginesim.controllers import ControllerSpec
+    from enginesim.ecs.controllers import ControllerSpec
     from enginesim.fmi import load_fmu
     c = load_fmu(ControllerSpec(fmu=str(fmus["ecs2"])), x62, dt_s=1e-3, ecs_period_s=0.01, dtype="float32")
     w = [str(x.message) for x in recwarn if "nominal frame" in str(x.message)]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from enginesim import faults as flt
+from enginesim.sim import faults as flt
 from enginesim.campaign import load_campaign, parse_campaign, scenario_from_table, scenario_to_table
 from enginesim.fuzz import _scale, _simpler, fuzz, write_report
 from enginesim.testbench.requirements import Requirement

@@ -12,7 +12,7 @@ import pytest
 
 from enginesim import cli, plant
 from enginesim.sim import example_sensors
-from enginesim.interface import Interface, document, flat_names
+from enginesim.ecs.interface import Interface, document, flat_names
 
 DOC = Path(__file__).parents[1] / "docs" / "interface.md"
 

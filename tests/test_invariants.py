@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, assume, given, note, settings
 from hypothesis import strategies as st
 
 import enginesim as es
-from enginesim import faults as flt
+from enginesim.sim import faults as flt
 from enginesim.testing import FaultSpace, invariants as inv
 from enginesim.testing import strategies as est
 

@@ -16,7 +16,7 @@ import pytest
 import enginesim as es
 from enginesim.sim import host as sim_host
 from enginesim.sim import fused as sim_fused
-from enginesim import host_adapter
+from enginesim.sim import host_adapter
 
 
 class _Captured(Exception):

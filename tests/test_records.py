@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from enginesim.results import RAILS, RecordSink
+from enginesim.sim.results import RAILS, RecordSink
 
 MODES = {0: "unknown", 1: "stopped", 2: "running"}
 ALARMS = ("a", "b")          # a third alarm column has no name: alarm_2

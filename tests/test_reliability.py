@@ -128,7 +128,7 @@ class _Full:
 def test_a_full_disk_is_one_line_and_a_resume_after_freeing_space_loses_nothing(whole, tmp_path, capsys,
                                                                                   monkeypatch):
     f, ref = whole
-    from enginesim import results
+    from enginesim.sim import results
     sims = []
     real_sim = __import__("enginesim.sim", fromlist=["simulate"]).simulate
     monkeypatch.setattr("enginesim.sim.simulate", lambda *a, **k: sims.append(1) or real_sim(*a, **k))

@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 import enginesim as es
 from enginesim import plant
-from enginesim.faults import ActuatorFault, BusLoss, CCMDropout, GasSupplyTrip, LoadStep, PumpFailure, SensorFault
+from enginesim.sim.faults import (ActuatorFault, BusLoss, CCMDropout, GasSupplyTrip, LoadStep, PumpFailure,
+                                  SensorFault)
 from enginesim.plant import fault_table as codes
 
 

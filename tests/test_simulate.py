@@ -299,7 +299,7 @@ def test_sub_batches_fit_the_devices_own_memory_where_they_report_it(x62):
     needs, or of the devices' own memory (summed over them) where every device reports it
     and it is less; CPU devices report none."""
     from enginesim import plant
-    from enginesim.scenario import make_batch
+    from enginesim.sim.scenario import make_batch
     params = plant.make_params(x62)
     batch = make_batch(x62, params, mixed())
     host = fitting_batch(x62, batch, 100)

@@ -2,7 +2,7 @@
 documents the protocol)."""
 from __future__ import annotations
 
-from ..scenario import ScenarioError
+from ..sim.scenario import ScenarioError
 
 
 class ControllerError(ScenarioError):

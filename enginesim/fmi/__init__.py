@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..ecs.protocol import ControllerCrash, ControllerError
-from ..interface import Interface
+from ..ecs.interface import Interface
 
 # the FMI type the adapter exchanges (others are refused when the FMU is loaded): the
 # interface is floats, flags included (0/1)

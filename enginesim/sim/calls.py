@@ -7,7 +7,7 @@ from __future__ import annotations
 import jax
 
 from ..ecs.protocol import ControllerError
-from ..records import command_frame
+from .records import command_frame
 
 
 def stepped(controller, ctrl, x, t):

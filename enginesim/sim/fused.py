@@ -9,9 +9,9 @@ import numpy as np
 import jax.numpy as jnp
 from jax.sharding import PartitionSpec
 
-from ..commands import CommandFrame, first_bad
+from .commands import CommandFrame, first_bad
 from ..execution import by_tiles, opaque_scan, placement, replicated, shard
-from ..records import plant_frame
+from .records import plant_frame
 from .period import flag_commands, period, primed, ring_saved, where_b
 from .calls import TRACER_ERRORS, not_pure, sample, status_of, stepped
 

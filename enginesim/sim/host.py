@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-from ..commands import CommandFrame
+from .commands import CommandFrame
 from ..execution import Bundle, Packer, by_tiles, placement, replicated, shard
-from ..host_adapter import HostAdapter
-from ..records import plant_frame
+from .host_adapter import HostAdapter
+from .records import plant_frame
 from .period import flag_commands, period, period_outputs, primed, ring_saved
 from .calls import sample, status_of
 

@@ -18,7 +18,7 @@ from ..execution import Layout, batch_gate, lastwise
 from ..execution.gate import axis_of
 from ..plant.health import healthy
 from ..plant.inputs import PlantInputs
-from ..records import CYCLE_VALUES, controller_inputs, cycle_values, plant_frame, resolved_frame
+from .records import CYCLE_VALUES, controller_inputs, cycle_values, plant_frame, resolved_frame
 
 
 N_CYC = len(CYCLE_VALUES) + 1     # the cycle ring's values and the completion time

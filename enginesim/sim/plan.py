@@ -12,8 +12,8 @@ import numpy as np
 
 from ..execution import fitting_batch, pick_devices, tiling
 from ..limits import timing as check_timing
-from ..records import Window
-from ..scenario import BatchShape, ScenarioError
+from .records import Window
+from .scenario import BatchShape, ScenarioError
 from .period import WindowLayout
 
 MODES = ("fused", "host")

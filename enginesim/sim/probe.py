@@ -10,12 +10,12 @@ import numpy as np
 
 from .. import plant
 from ..catalog import load_engine
-from ..commands import CommandFrame
+from .commands import CommandFrame
 from ..ecs import ReferenceECS
 from ..ecs.protocol import check_protocol, is_fusable
-from ..records import CYCLE_VALUES, command_frame, controller_inputs, plant_frame
-from ..results import RAILS, column_names, timeseries_columns
-from ..scenario import Scenario, make_batch
+from .records import CYCLE_VALUES, command_frame, controller_inputs, plant_frame
+from .results import RAILS, column_names, timeseries_columns
+from .scenario import Scenario, make_batch
 from ..spec import EngineSpec
 from .calls import TRACER_ERRORS, close, not_pure, status_of, stepped
 
@@ -47,7 +47,7 @@ def event_codes(engine, *, dt_s: float = 1e-3, ecs_period_s: float = 0.01, contr
     """The event codes a run can have: fault kinds (source scenario), `command` (rcs), the
     controller's alarms (`alarm_names`, default the controller's, the reference ECS's
     without one) and `mode` (ecs), relief valves (plant), `scenario_failed` (driver)."""
-    from ..faults import FAULT_TYPES
+    from .faults import FAULT_TYPES
     if alarm_names is None:
         spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
         if controller is None:

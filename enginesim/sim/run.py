@@ -22,15 +22,15 @@ import numpy as np
 
 from .. import plant
 from ..catalog import load_engine
-from ..commands import CommandFrame
+from .commands import CommandFrame
 from ..execution import pad_rows, return_free_memory
 from ..ecs import ReferenceECS
 from ..ecs.protocol import check_protocol
 from ..limits import max_revolutions
 from ..plant.health import diagnose
-from ..records import resolved_frame
-from ..results import Failure, RecordSink, Results
-from ..scenario import BatchShape, make_batch
+from .records import resolved_frame
+from .results import Failure, RecordSink, Results
+from .scenario import BatchShape, make_batch
 from ..spec import EngineSpec
 from ..jaxmode import entry
 from .period import N_CYC, Health, Rows, window_starts

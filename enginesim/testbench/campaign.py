@@ -19,13 +19,13 @@ from dataclasses import dataclass
 from fnmatch import fnmatchcase
 from pathlib import Path
 
-from .. import faults as flt
+from ..sim import faults as flt
 from .. import limits, sim
 from ..catalog import load_engine
-from ..controllers import REFERENCE_ENTRY, ControllerSpec, parse_table, reference_spec
+from ..ecs.controllers import REFERENCE_ENTRY, ControllerSpec, parse_table, reference_spec
 from ..ecs.reference import ECSSettings
 from .requirements import Requirement, parse_requirement
-from ..scenario import Command, Initial, Load, Scenario, ScenarioError
+from ..sim.scenario import Command, Initial, Load, Scenario, ScenarioError
 from ..spec import EngineFileError
 from ..tomltypes import coerce, is_number
 

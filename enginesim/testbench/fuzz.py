@@ -23,11 +23,11 @@ import pandas as pd
 import tomli_w
 
 from .campaign import Campaign, CampaignError, Entry, nondefault_fields, scenario_to_table
-from ..controllers import ControllerSpec
+from ..ecs.controllers import ControllerSpec
 from ..ecs.reference import ECSSettings
 from .requirements import Requirement, judge
 from .runner import load_under_test
-from ..scenario import Scenario
+from ..sim.scenario import Scenario
 from ..testing.space import FaultSpace
 from ..jaxmode import entry
 
@@ -342,7 +342,7 @@ def write_report(report: FuzzReport, out) -> list:
     import json
     from pathlib import Path
 
-    from ..results import write_atomic, write_parquet
+    from ..sim.results import write_atomic, write_parquet
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"campaign": report.campaign, "budget": report.budget, "falsified": report.falsified,

@@ -33,15 +33,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import controllers as ctl
+from ..ecs import controllers as ctl
 from .. import limits
 from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campaign
 from ..catalog import load_engine
 from ..ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
-from ..results import (SCENARIO_COLUMNS, Failure, RunError, existing_parent, git_revision, manifest_common, read_json,
-                      read_parquet, scenario_row, write_atomic, write_parquet)
-from ..scenario import BatchShape
+from ..sim.results import (SCENARIO_COLUMNS, Failure, RunError, existing_parent, git_revision,
+                           manifest_common, read_json, read_parquet, scenario_row, write_atomic, write_parquet)
+from ..sim.scenario import BatchShape
 from ..jaxmode import entry
 
 TABLES = ("scenarios", "cycles", "events", "crank")
@@ -632,7 +632,7 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None, lock: boo
         with locked(out):
             return judge_dir(out, campaign, manifest=manifest, lock=False)
     from .junit import write_junit
-    from ..results import read_timeseries
+    from ..sim.results import read_timeseries
     if manifest is None:
         manifest = read_json(out / "manifest.json")
     if campaign is None:

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..controllers import differences, same_controller
+from ..ecs.controllers import differences, same_controller
 from .requirements import FAILING
-from ..results import read_json, read_parquet
+from ..sim.results import read_json, read_parquet
 from .runner import RunError, counts, worst
 
 

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .. import faults as flt
+from ..sim import faults as flt
 from ..ecs.reference import ECSSettings
 from ..spec import EngineSpec
 

@@ -14,9 +14,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .. import faults as flt
+from ..sim import faults as flt
 from ..plant.params import actuator_layout
-from ..scenario import BatchShape, Command, Initial, Scenario
+from ..sim.scenario import BatchShape, Command, Initial, Scenario
 from ..spec import EngineSpec
 
 

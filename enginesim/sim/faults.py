@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .plant import fault_table as codes
-from .plant.params import actuator_layout
-from .spec import EngineSpec
+from ..plant import fault_table as codes
+from ..plant.params import actuator_layout
+from ..spec import EngineSpec
 
 INF = math.inf
 SENSOR_MODES = {"loss": codes.SENSOR_LOSS, "stuck": codes.SENSOR_STUCK, "offset": codes.SENSOR_OFFSET,

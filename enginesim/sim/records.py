@@ -8,12 +8,12 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from . import plant
-from .plant.kinematics import piston
-from .plant.mechanics import induced_torque
-from .plant.params import BAR, RPM
-from .plant.receivers import boundary
-from .plant.thermo import cylinder_pressure
+from .. import plant
+from ..plant.kinematics import piston
+from ..plant.mechanics import induced_torque
+from ..plant.params import BAR, RPM
+from ..plant.receivers import boundary
+from ..plant.thermo import cylinder_pressure
 from .scenario import COMMAND_FIELDS, ScenarioError
 
 

@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .records import CYCLE_VALUES, signal_order
-from .units import unit_of
+from ..units import unit_of
 
 # records that are not timeseries columns
 _NOT_SIGNALS = {"alarms", "relief_open", "failed"}
@@ -203,7 +203,7 @@ def git_revision() -> str | None:
 def package_versions() -> dict:
     import jax
 
-    from . import __version__
+    from .. import __version__
     return {"enginesim": __version__, "jax": jax.__version__, "numpy": np.__version__, "pandas": pd.__version__,
             "pyarrow": pa.__version__}
 

@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .commands import CommandFrame, first_bad
-from .ecs.protocol import ControllerError, is_fusable
-from .execution.packing import Packer
-from .plant.inputs import PlantInputs
+from ..ecs.protocol import ControllerError, is_fusable
+from ..execution.packing import Packer
+from ..plant.inputs import PlantInputs
 
 
 def _where_rows(mask, a, b):

@@ -16,9 +16,9 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from .interface import DRIVER_FIELDS, flat_names
-from .ecs.protocol import ControllerError
-from .plant.inputs import PlantInputs
+from ..ecs.interface import DRIVER_FIELDS, flat_names
+from ..ecs.protocol import ControllerError
+from ..plant.inputs import PlantInputs
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(PlantInputs))
 

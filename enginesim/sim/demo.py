@@ -11,10 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import plant
-from .plant.params import BAR, RPM
-from .spec import EngineSpec
-from .jaxmode import entry
+from .. import plant
+from ..plant.params import BAR, RPM
+from ..spec import EngineSpec
+from ..jaxmode import entry
 
 
 @dataclass(frozen=True)

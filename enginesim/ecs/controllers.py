@@ -21,7 +21,7 @@ import traceback
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from .ecs.protocol import ControllerError, check_protocol
+from .protocol import ControllerError, check_protocol
 
 REFERENCE_ENTRY = "enginesim.ecs.reference:reference_ecs"
 _ENTRY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
@@ -199,7 +199,7 @@ def build(cs: ControllerSpec, spec, *, dt_s: float, ecs_period_s: float, dtype: 
     key = (cs, spec.digest(), dt_s, ecs_period_s, dtype)
     if key not in _BUILT:
         if cs.fmu:
-            from .fmi import load_fmu
+            from ..fmi import load_fmu
             _BUILT[key] = load_fmu(cs, spec, dt_s=dt_s, ecs_period_s=ecs_period_s, dtype=dtype)
         else:
             _BUILT[key] = _from_entry(cs, spec, dt_s, ecs_period_s, dtype)

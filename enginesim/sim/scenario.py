@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import faults as flt
-from . import limits, plant
-from .spec import EngineSpec
-from .jaxmode import entry
+from .. import limits, plant
+from ..spec import EngineSpec
+from ..jaxmode import entry
 
 FUEL_MODES = ("diesel", "gas")
 

@@ -9,6 +9,7 @@ import sys
 
 from .catalog import list_engines, load_engine
 from .testbench.campaign import MODES, CampaignError
+from .sim.schema import FUEL_MODES
 from .spec import EngineFileError
 from .jaxmode import entry
 
@@ -241,7 +242,7 @@ def main(argv=None) -> int:
     d.add_argument("--dt-ms", type=_finite, default=1.0, help="plant step in ms (default 1)")
     d.add_argument("--fuel-g", type=_finite, default=None,
                    help="fuel per cylinder and cycle in g (default: rated, from the file's BSFC)")
-    d.add_argument("--mode", choices=["diesel", "gas"], default="diesel",
+    d.add_argument("--mode", choices=FUEL_MODES, default="diesel",
                    help="diesel, or gas with pilot fuel (dual-fuel engines)")
     d.add_argument("--batch", type=_positive, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)

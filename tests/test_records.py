@@ -6,7 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from enginesim.sim.results import RAILS, RecordSink
+from enginesim.sim.results import RecordSink
+from enginesim.sim.schema import RAILS
 
 MODES = {0: "unknown", 1: "stopped", 2: "running"}
 ALARMS = ("a", "b")          # a third alarm column has no name: alarm_2

@@ -66,10 +66,8 @@ def return_free_memory(min_interval_s: float = 5.0) -> bool:
     """Give the memory malloc holds free back to the system (glibc's malloc_trim), at most
     once per min_interval_s; returns whether it did (never off glibc). The driver calls it
     after each chunk: each device runs its program on threads of its own, each with a malloc
-    arena of its own, and the free space left in them grew a 512 x 600 s run's peak 13.6 %
-    above the same run at 60 s. Capping the arenas instead (MALLOC_ARENA_MAX=2) cut the
-    growth but cost 5-10 % of the speed in malloc contention. A trim after every chunk of
-    0.2 s wall time cost 7 % (the next chunk faults the pages back in), hence the interval."""
+    arena of its own, whose free space otherwise grows a long run's peak. The interval,
+    because the next chunk faults trimmed pages back in (docs/performance.md)."""
     now = time.monotonic()
     if _MALLOC_TRIM is None or now - _last_trim[0] < min_interval_s:
         return False
@@ -86,8 +84,7 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     if not path:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
-    # every program, the small eager ones too: 69 of them took 1.3 s to compile in each
-    # process (x62df batch 256), more than their loads from the cache
+    # every program, the small eager ones too: together they compile slower than they load
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
@@ -117,7 +114,7 @@ def replicated(devices: list) -> NamedSharding:
 
 def shard(tree, sharding: NamedSharding):
     """Place every leaf with a leading batch axis on the devices, split along it."""
-    # one call for the whole tree: a call per leaf cost 0.3 ms each, 75 ms for a batch
+    # one call for the whole tree: each call costs a fixed overhead
     return jax.device_put(tree, sharding)
 
 

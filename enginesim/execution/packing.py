@@ -74,8 +74,7 @@ class Bundle:
     packed into one (B, N) array (a `Packer`), those larger than `apart` values per row kept
     as they are (a concatenation would copy them: the feedback ring is most of the state).
     On CPU a dispatch costs microseconds per array it takes or returns, most for those it
-    donates and returns (on two devices about 5 us each): host mode's period took 207
-    arrays, 11 packed (x62df). `batched` False: leaves without a batch axis (the engine's
+    donates and returns. `batched` False: leaves without a batch axis (the engine's
     parameters), packed to one row and given back without it."""
     treedef: object
     where: tuple           # per leaf: (group, index in the group); group -1: kept apart

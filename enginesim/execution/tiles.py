@@ -8,20 +8,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-# rows a CPU device steps at once (`by_tiles`): 2048 rows per device ran 1.36x faster in
-# tiles of 128 (1.27x in tiles of 256); at 128 rows, tiles of 64 and 32 were 4 % and 9 % slower
+# rows a CPU device steps at once (`by_tiles`), the fastest tile measured (docs/performance.md)
 TILE_ROWS_CPU = 128
 
 
 def by_tiles(fn, tile, out_axes, carried):
     """fn(params, *rows) run on `tile` rows at a time, one tile after the other, for a
     device's rows (a multiple of tile; None: all at once, no loop). On CPU the step's
-    intermediates for a few hundred rows outgrow the core's L2 cache: x62df batch 4096 on
-    two devices (2048 rows each) ran 1.36x faster in tiles of 128 rows than untiled.
+    intermediates for a few hundred rows outgrow the core's L2 cache.
     out_axes: per output (a prefix of its tree), the axis its rows lie on. carried:
     (output, argument) indices of the output that updates an argument of the same shapes
-    (the plant's carry), which the loop then updates in place instead of writing a copy
-    (host mode, a dispatch per ECS period, lost 10 % to that copy)."""
+    (the plant's carry), which the loop then updates in place instead of writing a copy."""
     def run(params, *rows):
         n = jax.tree.leaves(rows)[0].shape[0]
         if tile is None:

@@ -112,8 +112,8 @@ class Instances:
 
     def _calls(self):
         """The FMU's set, doStep and get of each period, called straight through prototypes
-        of our own that take addresses, for all rows in one loop (fmpy's wrappers, which
-        build ctypes arrays from lists on each call, cost about 20 us an instance a period)."""
+        of our own that take addresses, for all rows in one loop (fmpy's wrappers build
+        ctypes arrays from lists on each call: docs/performance.md)."""
         V, D, S, I = ctypes.c_void_p, ctypes.c_double, ctypes.c_size_t, ctypes.c_int
         dll = self.lib.dll
         addr = lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value

@@ -146,8 +146,7 @@ def always(terms, zeros):
 def rates(params: PlantParams, mass, temp, ch: Charge, b: Boundary, res: Reservoirs, valves=always) -> Rates:
     """The cylinders' rates at one instant. The restrictions are separate (C,) arrays, not
     a (C, R) one: batched, a (B, C, R) array has R = 3 to 5 as its minor dimension, which
-    XLA's CPU loops vectorise poorly (measured 3x the time per element of the same work on
-    (B, C) arrays).
+    XLA's CPU loops vectorise poorly (docs/performance.md).
 
     The scavenge ports and the exhaust valve (the first two) flow in every step; the
     terms of the others (start air, safety valve, gas admission) come from

@@ -1,7 +1,6 @@
-"""Elementary functions of the step in forms XLA's CPU backend vectorises. Measured in a
-scan over a (256, 48) float32 array (benchmarks/stages.py finds them in the step):
-`jnp.mod` on floats is a scalar libm `fmod` call per element (3.5 ns against 0.09 ns for
-the floor form below), and `jnp.interp` runs a while loop of binary search per call."""
+"""Elementary functions of the step in forms XLA's CPU backend vectorises: `jnp.mod` on
+floats is a scalar libm `fmod` call per element, and `jnp.interp` runs a while loop of
+binary search per call (the measurements: docs/performance.md)."""
 from __future__ import annotations
 
 import math

@@ -76,8 +76,8 @@ class FaultTable:
     inf) cut time into K + 1 segments, and row s of `rows` (K + 1, M) holds every kind's
     per-target mask (0/1) and value in segment s, laid out by `layout` (kind, mask column,
     value column, n targets; a column of None where the step reads no such part, `PARTS`).
-    Testing every window of every kind and target in every step cost a seventh of the step;
-    the lookup costs K compares and one row read.
+    The lookup costs K compares and one row read, where testing every window of every kind
+    and target would cost that per window in every step.
 
     Sensor drift, value x (t - t_on) summed over the active windows, is stored per segment
     as slope S, reference R (the last window's onset) and offset Q so that it reads
@@ -93,14 +93,13 @@ class FaultTable:
 
     def at(self, seg) -> FaultRow:
         """The faults of segment seg. The step takes its segment from its state
-        (`PlantState.fault_seg`): computed beside the row lookup, XLA fused the K compares
-        into it and redid them for every element of the row."""
+        (`PlantState.fault_seg`): computed beside the row lookup, XLA fuses the K compares
+        into it and redoes them for every element of the row."""
         return FaultRow(lax.dynamic_index_in_dim(self.rows, seg, axis=0, keepdims=False), self.layout)
 
     def active(self, t, kind: int):
-        """`FaultRow.active` at time t. Only the kind's columns are looked up: a lookup of
-        the whole row per scenario (the driver's, once an ECS period) was a scalar gather
-        of M values, 1.5 % of a fused run."""
+        """`FaultRow.active` at time t. Only the kind's columns are looked up (the whole row
+        per scenario would be a scalar gather of M values)."""
         m, v, n = _columns(self.layout, kind)
         seg = self.segment(t)
         pick = lambda c: None if c is None else lax.dynamic_index_in_dim(self.rows[:, c:c + n], seg, 0, False)

@@ -36,8 +36,8 @@ def _delayed(params, ring, slot, gate):
     """ring[slot[c], c] per channel c. Under a batched gate (`plant.gate`), where every scenario
     reads the same slots and each group's channels one slot (one step counter and the
     engine file's dead times: a sweep), each group is one slice of the ring; otherwise a
-    gather per scenario and channel, which took 4 % of the step (x62df batch 256). The
-    same values either way."""
+    gather per scenario and channel (slower: docs/performance.md). The same values either
+    way."""
     gather = lambda: ring[slot, jnp.arange(slot.shape[0])]
     if not gate.batched:
         return gather()

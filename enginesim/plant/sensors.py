@@ -26,8 +26,8 @@ def _mix(x):
 
 def normal(seed, step, n: int, dtype):
     """n standard normal samples for this (seed, step): the inverse normal CDF of one hashed
-    counter each (sqrt(2) erfinv(2u - 1)). One hash and one erfinv cost less than half of
-    Box-Muller's two hashes, log, sqrt and cos (measured: 2.0 against 4.6 ns a sample)."""
+    counter each (sqrt(2) erfinv(2u - 1)): one hash and one erfinv, cheaper than
+    Box-Muller's two hashes, log, sqrt and cos (docs/performance.md)."""
     i = jnp.arange(n, dtype=jnp.uint32)
     k = (seed.astype(jnp.uint32) * jnp.uint32(0x9E3779B9) + step.astype(jnp.uint32) * jnp.uint32(0x85EBCA6B)
          + i * jnp.uint32(0xC2B2AE35))
@@ -38,10 +38,9 @@ def normal(seed, step, n: int, dtype):
 
 def with_noise(params: PlantParams, scen: ScenarioParams, state):
     """The state with `noise` set to this step's draws, normal(seed, step). The step reads
-    the draws from its state and leaves the next step's in the new one: computed there, in
-    a fusion of their own, they are vector code; fused into the sensor fusion (which also
-    assembles the signal bank) they made all of it scalar code (5x the time). Part of
-    `step.prime`."""
+    the draws from its state and leaves the next step's in the new one, so that they are a
+    fusion of their own (vector code); fused into the sensor fusion they make all of it
+    scalar code. Part of `step.prime`."""
     return dataclasses.replace(state, noise=normal(scen.seed, state.step, len(params.sensor_src), state.noise.dtype))
 
 

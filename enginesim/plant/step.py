@@ -51,11 +51,9 @@ def _segments(seg, gate):
 def _faults(table, seg, gate, lo=0, hi=None):
     """Columns lo:hi of the fault row of segment seg. Where every scenario of the batch is
     in the same segment (a sweep's faults share their times), the batch reads it as one
-    slice of the tables, not a row lookup per scenario (a gather: 6 % of the step at batch
-    256); where every one is in segment 0 (no fault has started yet), the row is zeros
-    (`fault_table.fault_table`) and nothing is read: on the batch held batch-last
-    (`execution.lastwise`) the lookup and its transpose were a tenth of the step. The same
-    row whichever way it is found."""
+    slice of the tables, not a gather per scenario; where every one is in segment 0 (no
+    fault has started yet), the row is zeros (`fault_table.fault_table`) and nothing is
+    read. The same row whichever way it is found; why it pays: docs/performance.md."""
     # (the columns sliced from the row, in the branch: sliced from the table first, the
     # branches' common operand, the slice was a copy of the table every step)
     pick = lambda s: lax.dynamic_index_in_dim(table.rows, s, 0, keepdims=False)[lo:hi]
@@ -70,9 +68,8 @@ def _faults(table, seg, gate, lo=0, hi=None):
 def _sensor_faults(table, seg, gate, stage):
     """stage(row) for the sensors' columns of the fault row (`fault_table.sensor_columns`).
     Where no scenario of the batch has a fault yet (most steps of most runs), stage sees
-    a constant zero row, whose terms XLA folds away: the zero row held batch-last (43
-    sensors x 7 columns) and the fault terms on it were 5 % of the step (x62df batch
-    256). `sensors.sense` gives the same bits from a zero row either way."""
+    a constant zero row, whose terms XLA folds away (docs/performance.md). `sensors.sense`
+    gives the same bits from a zero row either way."""
     lo = sensor_columns(table.layout)
     looked_up = lambda: stage(_faults(table, seg, gate, lo))
     if not gate.batched:

@@ -15,6 +15,7 @@ from .. import plant
 from ..plant.params import BAR, RPM
 from ..spec import EngineSpec
 from ..jaxmode import entry
+from .schema import FUEL_MODES
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,7 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
     supply pressure, with pilot fuel at 1 % of the rated fuel. Injection durations come from
     the injector map at the current rail pressure; a PI holds the rails at nominal pressure
     (`plant.FixedFuel`, not the reference ECS)."""
-    if mode not in ("diesel", "gas"):
+    if mode not in FUEL_MODES:
         raise ValueError(f"mode: expected diesel or gas, got {mode!r}")
     if mode == "gas" and not spec.dual_fuel:
         raise ValueError(f"mode: {spec.name} is not a dual-fuel engine")

@@ -2,6 +2,7 @@
 dispatch, each device running its own rows in tiles."""
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 import jax
@@ -67,12 +68,14 @@ def _fused_rows(params, scen, table, template, load_scale, win_start, carry, con
     return (carry[0],) + carry[2:], records
 
 
-def fused_loop(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, take, bar):
+def fused_loop(run, params, controller, ctrl, rows, plant_carry, cycles, take, bar):
     """Fused mode over a sub-batch (`run.RunPlan`, `period.Rows`): chunk after chunk of
     records, the next dispatched before this one's records are read, so the host copies
     and tables them while the devices run (dispatch is asynchronous). Returns the plant
-    carry, the controller state and the controller's errors (none in fused mode)."""
+    carry, the controller state and the controller's errors (none in fused mode). The first
+    commands held are the template frame at the scenarios' load."""
     sharding, mesh = placement(run.devs)
+    inputs = dataclasses.replace(rows.template, load_scale=rows.load)
     scen, table, template_b, load, win_start, plant_carry, ctrl, inputs = shard(
         (*rows, plant_carry, ctrl, inputs), sharding)
     # the engine's parameters committed to every device once, not copied there per call

@@ -67,7 +67,7 @@ def _host_rows(params, rows, carry, cmd_in, saved, n_ecs, layout, packers):
 
 
 
-def host_loop(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, take, bar):
+def host_loop(run, params, controller, ctrl, rows, plant_carry, cycles, take, bar):
     """Host mode: per ECS period one compiled dispatch, then the controller through the
     host adapter (one array each way). The arrays come in and the plant carry goes out on
     the host (NumPy). Returns the plant carry, the controller state and the controller's
@@ -104,7 +104,7 @@ def host_loop(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, 
         out_np = np.asarray(out)
         t = (k + 1) * n_ecs * dt
         ctrl, cmd_in = adapter.step(ctrl, out_np[:, x_cols], t)
-        # the rest of the result only on record periods (unpacking its 26 leaves: 0.1 ms)
+        # the rest of the result only on record periods (unpacking all its leaves every period costs)
         relief_acc |= out_np[:, relief_cols] != 0.0
         if (k + 1) % per_record == 0:
             out = out_packer.unpack(out_np, np)

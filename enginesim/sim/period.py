@@ -99,16 +99,15 @@ def period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, save
     plant carry (state, health, window buffers), the controller inputs at its end and the
     per-scenario relief-valve flags (B, 2) of the period. saved: `ring_saved` of the
     period's start state, taken by the caller at the end of the period before (None: taken
-    here). Taken here, in a loop over periods, its read of the ring at the start made XLA
-    copy the whole ring (B, D, N) twice a period, for the steps to update it in place:
-    8 % of a fused run (x62df batch 256)."""
+    here). The caller takes it because, taken here in a loop over periods, its read of the
+    ring made XLA copy the whole ring twice a period (docs/performance.md)."""
     state0, hl, bufs, cyc = plant_carry
     # the vmap axis is named apart from the devices' mesh axis ("batch"), so the step's
     # batch-wide predicates reduce over this device's rows, never across devices
     gate = batch_gate("scenarios")
     # the steps run on the batch held batch-last (`execution.lastwise`), the feedback ring
     # and the fault tables batch-first where they lie (a batch-last copy of the tables, made
-    # once a chunk, was slower); the period's ends see batch-first trees
+    # once a chunk, is slower); the period's ends see batch-first trees
     held = Layout.of(state0, first=("fb_ring",))
     args = (Layout.of(scen, first=("table.rows",)), held, Layout.of(cmd))
     step_l = lastwise(lambda sc, s, i: plant.step(params, sc, s, i, gate), args, held, state0.step.shape[0],
@@ -179,8 +178,8 @@ def primed(params, scen, plant_carry):
 @partial(jax.jit, static_argnames=("n_ecs", "layout"))
 def period_outputs(params, scen, table, plant_carry, cmd, win_start, n_ecs, layout):
     """The controller inputs and the plant record after a period: host mode packs them, and
-    takes their shapes from this function's `eval_shape`, whose trace jit keeps (tracing the
-    period anew took 0.3 s of every host-mode call)."""
+    takes their shapes from this function's `eval_shape`, whose trace jit keeps (so a
+    host-mode call does not trace the period again)."""
     pc, x, _, _ = period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
     return x, jax.vmap(lambda s: plant_frame(params, s))(pc[0])
 

@@ -15,8 +15,8 @@ from ..limits import timing as check_timing
 from .records import Window
 from .scenario import BatchShape, ScenarioError
 from .period import WindowLayout
+from .schema import MODES
 
-MODES = ("fused", "host")
 DTYPES = ("float32", "float64")
 
 
@@ -67,8 +67,9 @@ GROUPS = {"timing": Timing, "recording": Recording, "execution": Execution}
 def options(timing=None, recording=None, execution=None, keywords=None) -> tuple:
     """(Timing, Recording, Execution): the groups given, with any of their fields given as a
     flat keyword (`simulate(..., dt_s=...)`, today's keywords) set on them. TypeError for a
-    keyword of none of them; ScenarioError for a group of the wrong type, or a field given
-    both in its group and as a keyword."""
+    keyword of none of them; ScenarioError for a group of the wrong type, or a field set
+    both in its group and as a keyword. A group's field equal to its default counts as not
+    set (a frozen dataclass does not record what its caller passed), so the keyword wins."""
     keywords = dict(keywords or {})
     out = []
     for (key, cls), given in zip(GROUPS.items(), (timing, recording, execution)):
@@ -130,10 +131,12 @@ def check(timing: Timing, execution: Execution) -> tuple:
     return n_ecs, per_record, tuple(devs)
 
 
-def plan(spec, batch, timing: Timing, recording: Recording, execution: Execution, shape: BatchShape) -> RunPlan:
+def plan(spec, batch, timing: Timing, recording: Recording, execution: Execution, shape: BatchShape,
+         checked: tuple | None = None) -> RunPlan:
     """The run plan of `batch` (an `es.ScenarioBatch` of all the run's scenarios) padded to
-    `shape`; ScenarioError naming the option."""
-    n_ecs, per_record, devs = check(timing, execution)
+    `shape`; ScenarioError naming the option. `checked`: what `check(timing, execution)`
+    returned, if the caller checked them already."""
+    n_ecs, per_record, devs = checked or check(timing, execution)
     windows = tuple(recording.windows)
     for w in windows:
         if not isinstance(w, Window):

@@ -14,7 +14,8 @@ from .commands import CommandFrame
 from ..ecs import ReferenceECS
 from ..ecs.protocol import check_protocol, is_fusable
 from .records import CYCLE_VALUES, command_frame, controller_inputs, plant_frame
-from .results import RAILS, column_names, timeseries_columns
+from .results import column_names, timeseries_columns
+from .schema import RAILS
 from .scenario import Scenario, make_batch
 from ..spec import EngineSpec
 from .calls import TRACER_ERRORS, close, not_pure, status_of, stepped
@@ -79,9 +80,7 @@ def example_sensors(spec: EngineSpec, params, b: int = 2) -> dict:
     """A sensors dict as a controller gets it (NumPy, b rows): an engine at rest, every
     sensor valid, no remote command yet, the bus up and every control module alive."""
     batch = make_batch(spec, params, [Scenario(name="probe", duration_s=1.0)])
-    table = {"t_s": batch.commands.t_s, **batch.commands.values, "soi_offsets_deg": batch.commands.soi_offsets_deg,
-             "bus_loss": batch.bus_loss}
-    table = jax.tree.map(lambda a: np.asarray(a, params.dt_s.dtype), table)
+    table = batch.command_table(params.dt_s.dtype)
     x = jax.eval_shape(jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, 0.0)),
                        batch.state, batch.scen, table)
     out = {k: np.zeros((b, *v.shape[1:]), v.dtype) for k, v in x.items()}

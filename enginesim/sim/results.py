@@ -18,11 +18,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .records import CYCLE_VALUES, signal_order
+from .schema import CRANK_KEYS, CYCLE_KEYS, EVENT_COLUMNS, RAILS, SCENARIO_COLUMNS, TABLES, TIMESERIES_KEYS
 from ..units import unit_of
 
 # records that are not timeseries columns
 _NOT_SIGNALS = {"alarms", "relief_open", "failed"}
-RAILS = ("main", "pilot")
 SCENARIOS_PER_FILE = 64
 
 
@@ -35,11 +35,6 @@ class Failure:
     stage: str
     detail: str
     status: str = "failed"
-
-
-# the scenarios table: one row per scenario, how it was set up and how it ended
-SCENARIO_COLUMNS = ("scenario", "duration_s", "crank_deg", "speed_rpm", "seed", "n_faults", "tags", "status",
-                    "failed_t_s", "failed_stage", "failed_detail")
 
 
 def scenario_row(sc, failure: Failure | None = None) -> dict:
@@ -107,7 +102,7 @@ class _Tables:
             for k in range(0, max(len(names), 1), SCENARIOS_PER_FILE):
                 part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
                 write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
-        for name in ("scenarios", "cycles", "events", "crank"):
+        for name in TABLES:
             # the cycles table of a long run is written a group of scenarios at a time
             streamed = name == "cycles" and hasattr(self, "_cycles_parts") and name not in self._cache
             write_parquet(self._cycles_parts() if streamed else self.table(name), out / f"{name}.parquet")
@@ -268,8 +263,8 @@ class RecordSink:
     def _edges(self, t_s, records, keep, offset):
         """Event rows where the ECS mode, an alarm or a relief valve changes between kept
         records (or from the chunk before), in the order (scenario, mode/alarms/relief,
-        record, flag). For the whole chunk at once: a loop over the scenarios took 5.7 ms
-        per chunk of 256 scenarios x 10 records, 3 % of a fused run."""
+        record, flag), for the whole chunk at once (a loop over the scenarios is slow
+        enough to show in a fused run's time)."""
         rows = slice(offset, offset + keep.shape[0])
         on_off = lambda v: "on" if v else "off"
         # per kind: source, code of flag j, state and detail of a value, flags (B, T, N), their last values
@@ -301,7 +296,7 @@ class RecordSink:
         if self.out is not None:
             return read_timeseries(self.out / "timeseries", self.names)
         if not self.frames:
-            return pd.DataFrame(columns=["scenario", "t_s"])
+            return pd.DataFrame(columns=list(TIMESERIES_KEYS))
         df = pd.concat(self.frames, ignore_index=True)
         df = df.sort_values(["scenario", "t_s"], kind="stable").reset_index(drop=True)
         df["scenario"] = df.scenario.astype(str)
@@ -362,7 +357,7 @@ class Results(_Tables):
             yield self._cycle_frame(range(k, min(k + SCENARIOS_PER_FILE, len(self.names))))
 
     def _cycle_frame(self, scenarios):
-        cols = ["scenario", "cycle", "t_s"] + [f"{k}_{j + 1}" for k in CYCLE_VALUES
+        cols = list(CYCLE_KEYS) + [f"{k}_{j + 1}" for k in CYCLE_VALUES
                                                for j in range(self.spec.n_cyl)]
         frames = [] if len(scenarios) else [pd.DataFrame(columns=cols)]
         for b in scenarios:
@@ -394,7 +389,7 @@ class Results(_Tables):
                 f = self.failures[sc.name]
                 add(sc.name, f.t_s, "driver", "scenario_failed", "on", f"{f.stage}: {f.detail}")
         rows += self.sink.event_rows
-        df = pd.DataFrame(rows, columns=["scenario", "t_s", "source", "code", "state", "detail"])
+        df = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
         order = {n: i for i, n in enumerate(self.names)}
         return (df.assign(_o=df.scenario.map(order)).sort_values(["_o", "t_s"], kind="stable")
                 .drop(columns="_o").reset_index(drop=True))
@@ -419,7 +414,7 @@ class Results(_Tables):
                 frames.append(pd.DataFrame({"scenario": name, "window": k, "step": steps[keep],
                                             "t_s": steps[keep] * self.dt_s, **{c: v[b, keep] for c, v in cols.items()}}))
         if not frames:
-            return pd.DataFrame(columns=["scenario", "window", "step", "t_s"])
+            return pd.DataFrame(columns=list(CRANK_KEYS))
         return pd.concat(frames, ignore_index=True)
 
     def manifest(self) -> dict:

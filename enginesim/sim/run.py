@@ -54,13 +54,13 @@ def simulate(engine, scenarios, *, controller=None, timing: Timing | None = None
     does. `Results.write(out)` adds the other tables and the manifest to a streamed run."""
     timing, recording, execution = options(timing, recording, execution, keywords)
     spec = engine if isinstance(engine, EngineSpec) else load_engine(engine)
-    check(timing, execution)
+    checked = check(timing, execution)
     params = plant.make_params(spec, dt_s=timing.dt_s, dtype=execution.dtype)
     batch = make_batch(spec, params, scenarios, shape=execution.shape)
     shape = BatchShape(rows=(execution.shape or BatchShape()).rows, fault_slots=batch.scen.faults.kind.shape[1],
                        command_rows=batch.commands.t_s.shape[1], fault_windows=batch.scen.table.n_windows,
                        bus_windows=batch.bus_loss.shape[1])
-    run = plan(spec, batch, timing, recording, execution, shape)
+    run = plan(spec, batch, timing, recording, execution, shape, checked)
     controller = controller or ReferenceECS(spec, params, timing.ecs_period_s)
     check_protocol(controller)
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
@@ -93,9 +93,7 @@ def _run_group(run: RunPlan, spec, params, batch, controller, sink, offset, bar)
     Returns its cycle rows, failures and crank-window buffers."""
     n_real, b = len(batch.names), run.rows
     fdt = params.dt_s.dtype
-    table = {"t_s": batch.commands.t_s, **batch.commands.values,
-             "soi_offsets_deg": batch.commands.soi_offsets_deg, "bus_loss": batch.bus_loss}
-    table = jax.tree.map(lambda a: np.asarray(a, fdt), table)
+    table = batch.command_table(fdt)
     pad = b - n_real
     scen, state0, table = pad_rows((batch.scen, batch.state, table), pad)
     load = pad_rows(np.asarray(batch.load_scale), pad)
@@ -125,7 +123,7 @@ def _run_group(run: RunPlan, spec, params, batch, controller, sink, offset, bar)
         return_free_memory()
 
     run_mode = fused_loop if run.mode == "fused" else host_loop
-    plant_carry, ctrl, errors = run_mode(run, params, controller, ctrl, rows, plant_carry, inputs, cycles, take, bar)
+    plant_carry, ctrl, errors = run_mode(run, params, controller, ctrl, rows, plant_carry, cycles, take, bar)
     state, hl, bufs, _ = plant_carry
     close(controller, ctrl)
     reason = partial(command_reason, CommandFrame.of(template_b).column_names(), errors)

@@ -18,8 +18,8 @@ from . import faults as flt
 from .. import limits, plant
 from ..spec import EngineSpec
 from ..jaxmode import entry
+from .schema import FUEL_MODES
 
-FUEL_MODES = ("diesel", "gas")
 
 
 class ScenarioError(ValueError):
@@ -164,6 +164,13 @@ class ScenarioBatch:
     commands: CommandTable
     bus_loss: np.ndarray
     scenarios: tuple[Scenario, ...] = field(repr=False, default=())
+
+    def command_table(self, dtype) -> dict:
+        """The commands and bus-loss windows as the step's remote-control table: name ->
+        NumPy array of `dtype`, B leading (`records.controller_inputs` reads it)."""
+        table = {"t_s": self.commands.t_s, **self.commands.values, "soi_offsets_deg": self.commands.soi_offsets_deg,
+                 "bus_loss": self.bus_loss}
+        return {k: np.asarray(v, dtype) for k, v in table.items()}
 
 
 def _padded(n: int, minimum: int = 8, step: int = 8) -> int:

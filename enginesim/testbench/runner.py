@@ -39,12 +39,12 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from ..catalog import load_engine
 from ..ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
-from ..sim.results import (SCENARIO_COLUMNS, Failure, RunError, existing_parent, git_revision,
-                           manifest_common, read_json, read_parquet, scenario_row, write_atomic, write_parquet)
+from ..sim.results import (Failure, RunError, existing_parent, git_revision, manifest_common, read_json, read_parquet,
+                           scenario_row, write_atomic, write_parquet)
 from ..sim.scenario import BatchShape
+from ..sim.schema import EMPTY_COLUMNS, TABLES
 from ..jaxmode import entry
 
-TABLES = ("scenarios", "cycles", "events", "crank")
 LOCK = ".enginesim.lock"        # held by the process writing a results directory
 DEFAULT_BATCH = 128
 
@@ -570,13 +570,6 @@ def _error_batch(out: Path, key, group, spec, detail: str, retry: bool = False) 
 
 # ------------------------------------------------------------------------------ finishing
 
-# the columns of a table that has no rows (an empty shard, no crank window)
-EMPTY = {"scenarios": [*SCENARIO_COLUMNS, "engine", "engine_hash", "scenario_hash", "faults", "batch", "batch_size",
-                       "wall_s"],
-         "cycles": ["scenario", "cycle", "t_s"], "events": ["scenario", "t_s", "source", "code", "state", "detail"],
-         "crank": ["scenario", "window", "step", "t_s"]}
-
-
 def _concat(frames, order, columns=(), column="scenario"):
     frames = [f for f in frames if len(f)]
     if not frames:
@@ -601,7 +594,7 @@ def finalize(out: Path, campaign: Campaign, entries, run_info, lock: bool = True
         raise RunError(f"{out}: {len(missing)} scenarios not run ({missing[0]}, ...); use --resume")
     for name in TABLES:
         frames = [read_parquet(out / "batches" / k / f"{name}.parquet") for k in done]
-        write_parquet(_concat(frames, names, EMPTY[name]), out / f"{name}.parquet")
+        write_parquet(_concat(frames, names, EMPTY_COLUMNS[name]), out / f"{name}.parquet")
     manifest = _manifest(campaign, entries, run_info, done)
     return judge_dir(out, campaign, manifest=manifest, lock=False)
 

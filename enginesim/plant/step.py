@@ -1,9 +1,13 @@
 """The plant step: one pure function advancing every cylinder, both rails and the crank
-by dt. A linear pipeline of the stages of docs/design.md, each a pure function in its own
-module, vectorised over the cylinder axis."""
+by dt. A linear pipeline of the stages of docs/design.md, vectorised over the cylinder
+axis: `step` calls one function per stage (`fuel_systems`, `heat_release`,
+`cylinder_gas`, `crank_motion`, `feedback_signals`, `sensor_readings`,
+`cycle_evaluation`), each taking the parameters, the state and what the stages before it
+gave, and wiring the physics of its own module."""
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax import lax
@@ -78,26 +82,116 @@ def _sensor_faults(table, seg, gate, stage):
     return lax.cond(_segments(seg, gate)[0] == 0, lambda: stage(zero), looked_up)
 
 
+class Fuel(NamedTuple):
+    """Stage 2's results for one scenario: the injectors' elapsed times (C, N), the fuel
+    injected in the step per cylinder from each rail and the gas burn's demand (C,) kg,
+    the rails' and the GVU's new pressures (Pa), their relief flags, the gas quality and
+    the gas burn's shape."""
+    inj_e: jnp.ndarray
+    pil_e: jnp.ndarray
+    main_kg: jnp.ndarray
+    pilot_kg: jnp.ndarray
+    gas_kg: jnp.ndarray
+    rail_p: jnp.ndarray
+    pilot_p: jnp.ndarray
+    relief: jnp.ndarray
+    p_relief: jnp.ndarray
+    gas_p: jnp.ndarray
+    quality: jnp.ndarray
+    gas_burn: tuple          # (total, left, start), gas.burn_demand's
+
+
+class Burn(NamedTuple):
+    """Stage 2b's results: the heat release law's new rate (C, 3) W, the pistons at both
+    ends of the step (position, volume, dV/dphi), the fuel injected (C,) kg, the species'
+    masses at the start (air, burned, diesel, gas), whether the cylinder is closed at both
+    ends, what burns (`combustion.burn`) and its heat (C,) W."""
+    heat1: jnp.ndarray
+    pistons: tuple           # ((x0, v0, g0), (x1, v1, g1))
+    injected: jnp.ndarray
+    masses0: tuple
+    sealed: tuple            # (sealed0, sealed1)
+    kg: object
+    heat_w: jnp.ndarray
+
+
+class Cylinders(NamedTuple):
+    """Stage 3's results: the receivers' boundary (Pa, K, rpm), the flow reservoirs, the
+    composition at the start, the new mass (kg) and temperature (K), pressure at both ends
+    (Pa), the flows (kg/s, per restriction), enthalpy flow and work (W), the new species and
+    exhaust receiver composition, the envelope's worst ratio and the gas admitted (kg)."""
+    p_scav: jnp.ndarray
+    p_exh: jnp.ndarray
+    tc_rpm: jnp.ndarray
+    res: object
+    y0: tuple
+    mass1: jnp.ndarray
+    temp1: jnp.ndarray
+    p0: jnp.ndarray
+    p1: jnp.ndarray
+    flows: tuple
+    h_flow: jnp.ndarray
+    work: jnp.ndarray
+    species1: tuple          # (burned, diesel, gas) kg
+    exh_comp: jnp.ndarray
+    masses1: tuple
+    worst: jnp.ndarray
+    admitted: jnp.ndarray
+
+
+class Crank(NamedTuple):
+    """Stage 4's results: the new speed (rad/s), crank angle (rad, 0 to 2 pi), revolution
+    count and the receivers' lagged load."""
+    omega1: jnp.ndarray
+    crank: jnp.ndarray
+    rev: jnp.ndarray
+    load1: jnp.ndarray
+
+
 def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs,
          gate: Gate | None = None) -> PlantState:
-    """One step of dt for one scenario. `gate`: the executor's batch gate (`plant.gate`), so
-    that work no scenario of the batch needs in this step is skipped for all of them;
-    default `EVERY`, all computed. The results are the same bits either way."""
+    """One step of dt for one scenario: the paper's pipeline, one stage after the other.
+    `gate`: the executor's batch gate (`plant.gate`), so that work no scenario of the batch
+    needs in this step is skipped for all of them; default `EVERY`, all computed. The
+    results are the same bits either way."""
     gate = EVERY if gate is None else gate
-    dt = params.dt_s
     t = _time(params, state)
     settle = gate.settler(state.step)
     faults = _faults(scen.table, state.fault_seg, gate, 0, sensor_columns(scen.table.layout))
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
-    dphi = state.omega * dt
+    dphi = state.omega * params.dt_s
     local0 = state.crank - params.tdc_angle
 
-    # 1. actuation
-    act = settle(actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos))
+    act = settle(actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos))  # 1. actuation
+    fs = fuel_systems(params, state, inputs, act, local0, dphi, gate)                    # 2. fuel systems
+    burn = heat_release(params, state, act, fs, dphi, settle)                            # 2b. combustion
+    cyl = cylinder_gas(params, state, act, fs, burn, gate, settle)                       # 3. cylinders
+    mech = crank_motion(params, state, inputs, act, burn, cyl, dphi)                     # 4. mechanics
+    ring, fb = feedback_signals(params, scen, state, inputs, act, cyl, gate)             # 5. feedback
+    sensed, valid, held = sensor_readings(params, scen, state, t, fs, cyl, mech, fb, gate)  # 6. sensors
+    cycle = cycle_evaluation(params, state, sensed, fs, burn, cyl, mech, local0, dphi)   # 7. evaluation
 
-    # 2. fuel systems: injectors at the current rail pressure, pumps, rails
+    # the next step's look-ups, set on the new state
+    burned1, diesel1, gas1 = cyl.species1
+    return prime(params, scen, PlantState(
+        step=state.step + 1, rev=mech.rev, crank=mech.crank, omega=mech.omega1, mass=cyl.mass1, temp=cyl.temp1,
+        burned=burned1, diesel=diesel1, fuel_gas=gas1, exh_comp=cyl.exh_comp, heat_w=burn.heat_w,
+        envelope=jnp.maximum(state.envelope, cyl.worst),
+        ev_lift=act.lift1, heat_rate=burn.heat1, load=mech.load1, rail_p=fs.rail_p, pilot_p=fs.pilot_p,
+        relief=jnp.stack([fs.relief, fs.p_relief]),
+        inj_elapsed=fs.inj_e, pil_elapsed=fs.pil_e, gas_p=fs.gas_p, gas_quality=fs.quality, gav_pos=act.gav1,
+        gas_burn_total=fs.gas_burn[0], gas_burn_left=fs.gas_burn[1], gas_burn_start=fs.gas_burn[2],
+        fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
+        noise=state.noise, fault_seg=state.fault_seg))
+
+
+def fuel_systems(params: PlantParams, state: PlantState, inputs: PlantInputs, act, local0, dphi, gate) -> Fuel:
+    """2. Fuel systems: injectors at the current rail pressure, pumps, rails; the GVU's
+    supply and the burn's shape from ignition by the pilot (or main) injection."""
+    dt = params.dt_s
+
     def injectors(ip, p_rail, elapsed, soi, dur, ok, stuck, stuck_value):
         """(elapsed after the step (C, N), volume injected per cylinder (C,)). The volume of
         a rail no scenario injects from in this step (no command, no injector stuck open:
@@ -127,7 +221,6 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         pil_e, pilot_p, p_relief = state.pil_elapsed, state.pilot_p, jnp.zeros_like(relief)
         pilot_kg = jnp.zeros_like(main_kg)
 
-    # gas: GVU supply, and the burn's shape from ignition by the pilot (or main) injection
     if params.gas is not None:
         gp = params.gas
         gas_p, quality = gas.gvu_step(gp, state.gas_p, state.gas_quality, inputs.gas_enable,
@@ -140,23 +233,36 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         gas_p, quality = state.gas_p, state.gas_quality
         b_total, b_left, b_start = state.gas_burn_total, state.gas_burn_left, state.gas_burn_start
         gas_kg = jnp.zeros_like(main_kg)
+    return Fuel(inj_e, pil_e, main_kg, pilot_kg, gas_kg, rail_p, pilot_p, relief, p_relief, gas_p, quality,
+                (b_total, b_left, b_start))
 
-    # heat release law: rectangular rate through a PT1 per source (sec. "Fuel Injection"),
-    # the demand; what burns of it: combustion.burn
-    fuel_kg = jnp.stack([main_kg, pilot_kg, gas_kg], axis=1)                          # (C, 3)
+
+def heat_release(params: PlantParams, state: PlantState, act, fs: Fuel, dphi, settle) -> Burn:
+    """2b. The heat release law, rectangular rate through a PT1 per source (sec. "Fuel
+    Injection"), gives the demand; what burns of it: `combustion.burn`."""
+    dt = params.dt_s
+    fuel_kg = jnp.stack([fs.main_kg, fs.pilot_kg, fs.gas_kg], axis=1)                    # (C, 3)
     heat1 = state.heat_rate + params.hr_alpha * (fuel_kg * params.lhvs / dt - state.heat_rate)
     # (an engine without gas has no gas LHV: its demand stays zero)
     demand = 0.5 * (state.heat_rate + heat1) * dt / jnp.where(params.lhvs > 0.0, params.lhvs, 1.0)
     (x0, v0, g0), (x1, v1, g1) = settle((pistons_at(params, state.crank), pistons_at(params, state.crank + dphi)))
-    injected = main_kg + pilot_kg
+    injected = fs.main_kg + fs.pilot_kg
     masses0 = (jnp.maximum(state.mass - state.burned - state.diesel - state.fuel_gas, 0.0),
                state.burned, state.diesel, state.fuel_gas)
     sealed0, sealed1 = closed(params, x0, act.lift0), closed(params, x1, act.lift1)
     burn_kg = settle(combustion.burn(params, demand, masses0[0], state.diesel + injected, state.fuel_gas,
                                      state.temp, sealed0))
     heat_w = ((burn_kg.main + burn_kg.pilot) * params.lhvs[0] + burn_kg.gas * params.lhvs[2]) / dt
+    return Burn(heat1, ((x0, v0, g0), (x1, v1, g1)), injected, masses0, (sealed0, sealed1), burn_kg, heat_w)
 
-    # 3. cylinders
+
+def cylinder_gas(params: PlantParams, state: PlantState, act, fs: Fuel, burn: Burn, gate, settle) -> Cylinders:
+    """3. The cylinders over the step between the receivers' boundary: the first law with
+    the composition, every flow carrying its upstream's (`cylinders.advance`,
+    `cylinders.species_step`), and the envelope's worst ratio (`envelope.ratio`)."""
+    dt = params.dt_s
+    (x0, v0, g0), (x1, v1, g1) = burn.pistons
+    burn_kg, injected, masses0 = burn.kg, burn.injected, burn.masses0
     p_scav, t_scav, p_exh, t_exh, tc_rpm = boundary(params, state.load)
     th = params.thermo
     masses_b = combustion.converted(params, masses0, injected, burn_kg)
@@ -167,14 +273,14 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     # the cover's safety valve lifts with the pressure at the step's start
     sv_cda = safety_valve_area(params, state, v0)
     res = reservoirs(params, state.exh_comp, p_scav, t_scav, p_exh, t_exh,
-                     (gas_p, quality) if params.gas is not None else None)
+                     (fs.gas_p, fs.quality) if params.gas is not None else None)
 
     def areas(x, lift, gav):
         cols = (port_area(params, x), valve_area(params, lift), sa_cda, sv_cda)
         return cols + (params.gas.cda * gav,) if params.gas is not None else cols
 
-    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), heat_w)
-    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), heat_w)
+    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), burn.heat_w)
+    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), burn.heat_w)
     # the start-air, safety and gas admission valves are shut in most steps of most runs:
     # where they are in every scenario, the cylinders skip their (zero) flows (`rates`)
     shut = ~gate.any((sa_cda > 0.0) | (sv_cda > 0.0) | (act.gav0 > 0.0) | (act.gav1 > 0.0))
@@ -185,59 +291,73 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     out_exh = (jnp.maximum(-flows[1], 0.0) + jnp.maximum(-flows[3], 0.0)) * dt
     exh_comp = receiver_mix(params, state.exh_comp, p_exh, t_exh, out_exh, y0)
     masses1 = (mass1 - burned1 - diesel1 - gas1, burned1, diesel1, gas1)
-    worst = envelope.ratio(params, masses0, state.temp, masses1, temp1, p1, heat_w * dt, h_flow * dt, work * dt,
+    worst = envelope.ratio(params, masses0, state.temp, masses1, temp1, p1, burn.heat_w * dt, h_flow * dt, work * dt,
                            injected, mass_err)
-    admitted = flows[4] * quality * dt if params.gas is not None else jnp.zeros_like(main_kg)
+    admitted = flows[4] * fs.quality * dt if params.gas is not None else jnp.zeros_like(fs.main_kg)
+    return Cylinders(p_scav, p_exh, tc_rpm, res, y0, mass1, temp1, p0, p1, flows, h_flow, work,
+                     (burned1, diesel1, gas1), exh_comp, masses1, worst, admitted)
 
-    # 4. mechanics
-    m_ind = 0.5 * (induced_torque(params, p0, p_scav, g0) + induced_torque(params, p1, p_scav, g1))
+
+def crank_motion(params: PlantParams, state: PlantState, inputs: PlantInputs, act, burn: Burn, cyl: Cylinders,
+                 dphi) -> Crank:
+    """4. Mechanics: the paper's induced torque averaged over the step's two ends, friction,
+    propeller and inertia (`mechanics.advance_speed`), the angle wrapped to one revolution,
+    and the receivers' lagged load."""
+    (_, _, g0), (_, _, g1) = burn.pistons
+    m_ind = 0.5 * (induced_torque(params, cyl.p0, cyl.p_scav, g0) + induced_torque(params, cyl.p1, cyl.p_scav, g1))
     omega1 = advance_speed(params, state.omega, m_ind, inputs, act.load_mult)
     crank = state.crank + dphi
     fwd, back = crank >= TWO_PI, crank < 0.0
     crank = jnp.where(fwd, crank - TWO_PI, jnp.where(back, crank + TWO_PI, crank))
     rev = state.rev + fwd.astype(state.rev.dtype) - back.astype(state.rev.dtype)
     load1 = lag_load(params, state.load, m_ind * state.omega)
+    return Crank(omega1, crank, rev, load1)
 
-    # 5. feedback: raw values, then dead time, lag and rate limit
-    # (channel order: feedback.LAYOUT)
+
+def feedback_signals(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs, act,
+                     cyl: Cylinders, gate):
+    """5. Feedback: the raw values (channel order: feedback.LAYOUT), then dead time, lag and
+    rate limit. Returns (the new ring, the channels' outputs)."""
     servo_alive = jnp.any(take(act.ccm_alive, params.servo_ccm))
     raw = jnp.concatenate([
         act.lift1 / params.ev_max_lift * 100.0, act.gav1 * 100.0, act.lube * params.lube_peak,
-        jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), p_scav / BAR,
-                   p_exh / BAR, tc_rpm]),
+        jnp.stack([jnp.where(servo_alive, inputs.servo_p_set / BAR, params.servo_bar), cyl.p_scav / BAR,
+                   cyl.p_exh / BAR, cyl.tc_rpm]),
         state.cycle.last_exh_t - 273.15])
-    ring, fb = feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw, gate)
+    return feedback_step(params, scen, state.fb_ring, state.fb_out, state.step, raw, gate)
 
-    # 6. sensors read the signal bank (order: spec.SIGNALS_ENGINE, then SIGNALS_CYLINDER)
+
+def sensor_readings(params: PlantParams, scen: ScenarioParams, state: PlantState, t, fs: Fuel, cyl: Cylinders,
+                    crank: Crank, fb, gate):
+    """6. The sensors read the signal bank (order: spec.SIGNALS_ENGINE, then
+    SIGNALS_CYLINDER), with their faults. Returns (sensed, valid, held)."""
     f = {name: fb[sl] for name, sl in channel_slices(params.n_cyl).items()}
     bank = jnp.concatenate([
-        jnp.stack([omega1 * (30.0 / jnp.pi), crank * (180.0 / jnp.pi), rail_p / BAR, pilot_p / BAR,
-                   gas_p / BAR]),
+        jnp.stack([crank.omega1 * (30.0 / jnp.pi), crank.crank * (180.0 / jnp.pi), fs.rail_p / BAR, fs.pilot_p / BAR,
+                   fs.gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
-        p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    sensed, valid, held = _sensor_faults(scen.table, state.fault_seg, gate,
-                                         lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
+        cyl.p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
+    return _sensor_faults(scen.table, state.fault_seg, gate,
+                          lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
 
-    # 7. evaluation, from the sensed cylinder pressure
+
+def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, burn: Burn, cyl: Cylinders,
+                     crank: Crank, local0, dphi):
+    """7. Evaluation per cylinder and cycle (`evaluation.update_cycle`): from the sensed
+    cylinder pressure pmax, its angle and IMEP; from the plant the fuel, heat, trapped air
+    and the balances."""
+    dt = params.dt_s
+    (_, v0, _), (_, v1, _) = burn.pistons
+    burn_kg, flows = burn.kg, cyl.flows
+    sealed0, sealed1 = burn.sealed
     p_meas = take(sensed, params.p_cyl_sensor) * BAR
-    released = jnp.stack([burn_kg.main * params.lhvs[0], burn_kg.pilot * params.lhvs[1], burn_kg.gas * params.lhvs[2]], axis=1)
-    h_in = sum(jnp.maximum(f, 0.0) * h for f, h in zip(flows, res.h)) * dt
-    cycle = update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi,
-                         jnp.stack([main_kg, pilot_kg, admitted], axis=1), released,
-                         jnp.maximum(-flows[1], 0.0) * dt, state.temp, local1=crank - params.tdc_angle,
-                         burned=burn_kg.main + burn_kg.pilot + burn_kg.gas,
-                         air=jnp.where(sealed1 & ~sealed0, masses1[0], -1.0),
-                         e_in=heat_w * dt + h_in, e_out=work * dt + h_in - h_flow * dt,
-                         m_flow=sum(flows) * dt + injected, mass1=mass1)
-
-    # the next step's look-ups, set on the new state
-    return prime(params, scen, PlantState(
-        step=state.step + 1, rev=rev, crank=crank, omega=omega1, mass=mass1, temp=temp1,
-        burned=burned1, diesel=diesel1, fuel_gas=gas1, exh_comp=exh_comp, heat_w=heat_w,
-        envelope=jnp.maximum(state.envelope, worst),
-        ev_lift=act.lift1, heat_rate=heat1, load=load1, rail_p=rail_p, pilot_p=pilot_p,
-        relief=jnp.stack([relief, p_relief]),
-        inj_elapsed=inj_e, pil_elapsed=pil_e, gas_p=gas_p, gas_quality=quality, gav_pos=act.gav1,
-        gas_burn_total=b_total, gas_burn_left=b_left, gas_burn_start=b_start,
-        fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
-        noise=state.noise, fault_seg=state.fault_seg))
+    released = jnp.stack([burn_kg.main * params.lhvs[0], burn_kg.pilot * params.lhvs[1],
+                          burn_kg.gas * params.lhvs[2]], axis=1)
+    h_in = sum(jnp.maximum(f, 0.0) * h for f, h in zip(flows, cyl.res.h)) * dt
+    return update_cycle(params, state.cycle, p_meas, v0, v1, local0, dphi,
+                        jnp.stack([fs.main_kg, fs.pilot_kg, cyl.admitted], axis=1), released,
+                        jnp.maximum(-flows[1], 0.0) * dt, state.temp, local1=crank.crank - params.tdc_angle,
+                        burned=burn_kg.main + burn_kg.pilot + burn_kg.gas,
+                        air=jnp.where(sealed1 & ~sealed0, cyl.masses1[0], -1.0),
+                        e_in=burn.heat_w * dt + h_in, e_out=cyl.work * dt + h_in - cyl.h_flow * dt,
+                        m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1)

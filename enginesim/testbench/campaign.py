@@ -404,6 +404,13 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
     def fail(where, msg):
         raise CampaignError(f"{source}: {where}: {msg}")
 
+    def table(where, parse, *args):
+        """parse(*args), its ValueError named by the table it reads."""
+        try:
+            return parse(*args)
+        except ValueError as e:
+            fail(where, e)
+
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -414,27 +421,17 @@ def parse_campaign(text: str, source: str = "<string>", base: Path | None = None
                            "[[sweep]], [[requirement]])")
     if not isinstance(doc.get("campaign"), dict):
         fail("[campaign]", "missing (name, engine, dt_s, ecs_period_s, record_hz, mode)")
-    try:
-        settings = _settings(doc["campaign"])
-    except ValueError as e:
-        fail("[campaign]", e)
-    try:
-        ecs = _ecs(doc.get("ecs", {}))
-    except ValueError as e:
-        fail("[ecs]", e)
+    settings = table("[campaign]", _settings, doc["campaign"])
+    ecs = table("[ecs]", _ecs, doc.get("ecs", {}))
     if "ecs" in doc and "controller" in doc:
         fail("[controller]", "a campaign has [ecs] (settings of the reference ECS) or [controller] (the ECS "
                              "under test), not both")
-    try:
-        controller = (parse_table(doc["controller"], base) if "controller" in doc else
-                      reference_spec({k: v for k, v in dataclasses.asdict(ecs).items()
-                                      if k in doc.get("ecs", {})}, str(base or "")))
-    except ValueError as e:
-        fail("[controller]", e)
-    try:
-        fuzz = _fuzz(doc.get("fuzz", {}))
-    except ValueError as e:
-        fail("[fuzz]", e)
+    if "controller" in doc:
+        controller = table("[controller]", parse_table, doc["controller"], base)
+    else:
+        controller = table("[controller]", reference_spec, {k: v for k, v in dataclasses.asdict(ecs).items()
+                                                            if k in doc.get("ecs", {})}, str(base or ""))
+    fuzz = table("[fuzz]", _fuzz, doc.get("fuzz", {}))
     for k in ("scenario", "sweep", "requirement"):
         if k in doc and not isinstance(doc[k], list):
             fail(f"[{k}]", f"must be an array of tables: write [[{k}]]")

@@ -202,7 +202,7 @@ def _cmd_report(args) -> int:
     from pathlib import Path
 
     from .analysis.report import write
-    from .sim.results import existing_parent
+    from .sim.resultfiles import existing_parent
     from .testbench.runner import RunError
     if args.out:
         out = Path(args.out)

@@ -85,7 +85,7 @@ def full(campaign_file, tmp_path_factory):
 
 def tables(path):
     p = Path(path)
-    from enginesim.sim.results import read_timeseries
+    from enginesim.sim.resultfiles import read_timeseries
     sc = pd.read_parquet(p / "scenarios.parquet")
     return {"scenarios": sc.drop(columns=DROP), "timeseries": read_timeseries(p / "timeseries", list(sc.scenario)),
             **{k: pd.read_parquet(p / f"{k}.parquet") for k in ("cycles", "events", "verdicts")}}

@@ -93,7 +93,8 @@ def tables(results) -> Tables:
     an `es.open_results` / `es.simulate` object."""
     if isinstance(results, Tables):
         return results
-    from ..sim.results import open_results, read_parquet
+    from ..sim.resultfiles import read_parquet
+    from ..sim.results import open_results
     if isinstance(results, (str, Path)):
         p = Path(results)
         if not (p / "manifest.json").is_file():

@@ -342,7 +342,7 @@ def write_report(report: FuzzReport, out) -> list:
     import json
     from pathlib import Path
 
-    from ..sim.results import write_atomic, write_parquet
+    from ..sim.resultfiles import write_atomic, write_parquet
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"campaign": report.campaign, "budget": report.budget, "falsified": report.falsified,

@@ -13,7 +13,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from .requirements import FAILING
-from ..sim.results import write_atomic
+from ..sim.resultfiles import write_atomic
 
 
 def replay_command(campaign_file: str, scenario: str, controller_args=()) -> str:

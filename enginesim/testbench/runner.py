@@ -39,8 +39,9 @@ from .campaign import Campaign, CampaignError, Entry, load_campaign, parse_campa
 from ..catalog import load_engine
 from ..ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
-from ..sim.results import (Failure, RunError, existing_parent, git_revision, manifest_common, read_json, read_parquet,
-                           scenario_row, write_atomic, write_parquet)
+from ..sim.resultfiles import (RunError, existing_parent, git_revision, read_json, read_parquet, write_atomic,
+                               write_parquet)
+from ..sim.results import Failure, manifest_common, scenario_row
 from ..sim.scenario import BatchShape
 from ..sim.schema import EMPTY_COLUMNS, TABLES
 from ..jaxmode import entry
@@ -625,7 +626,7 @@ def judge_dir(out, campaign: Campaign | None = None, *, manifest=None, lock: boo
         with locked(out):
             return judge_dir(out, campaign, manifest=manifest, lock=False)
     from .junit import write_junit
-    from ..sim.results import read_timeseries
+    from ..sim.resultfiles import read_timeseries
     if manifest is None:
         manifest = read_json(out / "manifest.json")
     if campaign is None:

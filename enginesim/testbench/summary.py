@@ -14,7 +14,7 @@ import pandas as pd
 
 from ..ecs.controllers import differences, same_controller
 from .requirements import FAILING
-from ..sim.results import read_json, read_parquet
+from ..sim.resultfiles import read_json, read_parquet
 from .runner import RunError, counts, worst
 
 

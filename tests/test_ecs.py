@@ -14,7 +14,7 @@ from enginesim.ecs import ReferenceECS, dualfuel, timing
 from enginesim.ecs.alarms import alarm_names, debounce, latch
 from enginesim.ecs.ccm import ccm_watch, cut_out
 from enginesim.ecs.governor import slowdown_setpoint
-from enginesim.ecs.sensing import angle_speed, interval_speed, pick, redundancy_alarms, vote
+from enginesim.ecs.sensing import angle_speed, pick, redundancy_alarms, vote
 from enginesim.ecs.sequence import (AIR, FIRING, MODE_NAMES, RUNNING, START_WAIT, STOPPED, UNKNOWN,
                                     Sequence, StartLimits, advance_sequence, retrying)
 from helpers import Wrapping
@@ -63,38 +63,6 @@ def test_disagreeing_pickups_are_voted_on_with_the_crank_angle_speed(b, third, t
     mean, _, spread = pick(values, valid, idx)
     got = vote(mean, spread, values, idx, F(third), jnp.asarray(third_ok), 1.94)
     assert float(got) == pytest.approx(want)
-
-
-@pytest.mark.parametrize("mean_rpm", [61.0, 97.0, -30.0])
-def test_firing_interval_speed_is_the_intervals_mean_free_of_the_firing_ripple(mean_rpm):
-    """A speed with a +-5 % ripple at the firing frequency (6 cylinders: 60 deg), sampled
-    every 10 ms as the angle turned per period: each completed interval's speed is 60 deg
-    over the time it took, by hand the mean speed, to 0.5 % (the ripple's integral over a
-    whole interval is zero; the crossing is interpolated within a period), while the
-    instantaneous speed strays 5 %. Before the first crossing it stays NaN; reverse
-    rotation gives a negative speed."""
-    period, interval = 0.01, 60.0
-    w = abs(mean_rpm) * 6.0                                  # deg/s
-    # the angle at time t for the speed w (1 + 0.05 sin(2 pi angle / interval)), integrated finely
-    t_fine = np.linspace(0.0, 3.0, 300_001)
-    ang = np.zeros_like(t_fine)
-    for k in range(1, len(t_fine)):
-        ang[k] = ang[k - 1] + w * (1 + 0.05 * np.sin(2 * np.pi * ang[k - 1] / interval)) * (t_fine[1] - t_fine[0])
-    sampled = np.interp(np.arange(0.0, 3.0, period), t_fine, ang)
-    turned = np.diff(sampled) * np.sign(mean_rpm)
-    acc, acc_s, rpm, seen = F(0.0), F(0.0), F(np.nan), []
-    for d in turned:
-        acc, acc_s, rpm = interval_speed(acc, acc_s, rpm, F(d), F(period), F(interval))
-        seen.append(float(rpm))
-    seen = np.array(seen)
-    first = np.argmax(~np.isnan(seen))
-    assert first > 0 and np.all(np.isnan(seen[:first]))
-    # the true mean over an interval: interval / time per interval
-    crossings = np.interp(np.arange(interval, ang[-1], interval), ang, t_fine)
-    true_rpm = interval / np.diff(crossings).mean() / 6.0 * np.sign(mean_rpm)
-    assert np.allclose(seen[first:], true_rpm, rtol=0.005)
-    inst = np.diff(sampled) / period / 6.0
-    assert np.ptp(inst) > 0.08 * abs(mean_rpm)              # the ripple is there to remove
 
 
 def test_sensor_loss_alarm_and_the_healthy_sensor_is_used():
@@ -392,9 +360,7 @@ def test_ccm_dropout_cuts_out_its_cylinder_and_slows_down(loop):
     assert np.all(g.inj_ms_1.values[lost] == 0.0) and g.inj_ms_2.values[lost].mean() > 5.0
     avg, ta = rev_mean(g, 63.0)
     slow = 0.65 * 97.0
-    # at the slowdown speed from 12 s after the dropout (the governor on the firing-interval
-    # mean speed settles a little later than on the instantaneous speed, which met it at 11 s)
-    assert np.all(np.abs(avg[(ta > 15.0) & (ta < T_OFF)] - slow) < 1.0)
+    assert np.all(np.abs(avg[(ta > 14.0) & (ta < T_OFF)] - slow) < 1.0)      # at the slowdown speed
     assert avg[ta < T_CCM].max() > 88.0 and avg[-1] > 86.0                    # before, and after it returns
 
 

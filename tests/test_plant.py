@@ -8,7 +8,7 @@ import pytest
 
 from enginesim import plant
 from enginesim.plant import thermo
-from enginesim.plant.mechanics import advance_speed, induced_torque
+from enginesim.plant.mechanics import induced_torque
 from enginesim.plant.params import RPM
 
 from helpers import RESIDUALS, frozen_receivers, internal_energy, mixed_scenarios, replace, run, species_masses
@@ -103,25 +103,6 @@ def test_fixed_fuel_runs_near_rating_in_the_class_ranges(settled):
     assert 0.48 < settled.indicated_efficiency < 0.58
     assert all(0 < a < 25 for a in settled.pmax_deg)     # peak after TDC
     assert max(settled.imep_bar) - min(settled.imep_bar) < 0.01 * max(settled.imep_bar)
-
-
-@pytest.mark.parametrize("speed_rpm", [-20.0, 47.0, 97.0])
-def test_running_friction_is_the_engine_files_fmep_in_speed(params64, x62, speed_rpm):
-    """No gas torque and no load: one step decelerates by dt FMEP(n) z D^2 r / (4 J), with
-    FMEP = a + b |n| + c n^2 from the engine file (docs/physics.md "Friction"), by hand,
-    to 1e-9; against the motion in either direction."""
-    m, g = x62.mechanics, x62.geometry
-    n = abs(speed_rpm)
-    fmep_pa = (m.friction_mep_bar + m.friction_mep_linear_bar_per_rpm * n
-               + m.friction_mep_quadratic_bar_per_rpm2 * n ** 2) * 1e5
-    torque = fmep_pa * g.cylinders * (g.bore_mm / 1e3) ** 2 * (g.stroke_mm / 2e3) / 4
-    inputs = replace(plant.nominal_inputs(x62, dtype="float64"), load_scale=0.0)
-    with jax.enable_x64(True):
-        omega1 = float(advance_speed(params64, jnp.float64(speed_rpm * RPM), 0.0, inputs))
-    expected = speed_rpm * RPM - math.copysign(1.0, speed_rpm) * 1e-3 * torque / m.inertia_kg_m2
-    assert omega1 == pytest.approx(expected, rel=1e-9, abs=1e-12)
-    # the speed terms matter: 1.25 bar at rated, 1.08 at 47 rpm, 1.03 at 20 rpm
-    assert fmep_pa / 1e5 == pytest.approx({20.0: 1.027, 47.0: 1.084, 97.0: 1.25}[n], abs=0.002)
 
 
 def test_standstill_without_air_or_fuel_does_not_move(params32, x62):

@@ -31,23 +31,6 @@ def angle_speed(values, valid, idx, prev, prev_ok, period):
     return rpm, n > 0, a, ok
 
 
-def interval_speed(acc_deg, acc_s, last_rpm, turned_deg, period, interval_deg):
-    """The mean speed over the last completed crank interval of `interval_deg` (a firing
-    interval: what an ECS measures from its crank-angle pickups, free of the firing
-    ripple), from the angle turned in each ECS period. The crossing of the interval's end
-    is placed within the period by linear interpolation. acc_deg, acc_s: the angle turned
-    and the time since the last crossing. Returns (acc_deg, acc_s, rpm); rpm is last_rpm
-    until the next crossing, signed as the rotation."""
-    w = jnp.abs(turned_deg)
-    need = interval_deg - acc_deg
-    crossed = (w > 0.0) & (w >= need)
-    frac = jnp.where(crossed, need / jnp.where(crossed, w, 1.0), 0.0)
-    t_cross = acc_s + frac * period
-    rpm = jnp.where(crossed, jnp.sign(turned_deg) * interval_deg / (6.0 * t_cross), last_rpm)
-    return (jnp.where(crossed, w - need, acc_deg + w), jnp.where(crossed, (1.0 - frac) * period, acc_s + period),
-            rpm)
-
-
 def vote(mean, spread, values, idx, third, third_ok, tol):
     """Two readings that disagree beyond tol (spread, from `pick`) and a third opinion: the
     reading nearer the third where it lies within tol of it (two out of three agree),

@@ -243,7 +243,10 @@ class Sensor:
 @dataclass(frozen=True)
 class Mechanics:
     inertia_kg_m2: float = _num("kg m2", 0, 1e8, open_lo=True)   # engine + shafting + propeller
-    friction_mep_bar: float = _num("bar", 0, 10)
+    # running friction mean effective pressure a + b n + c n^2 (n in rpm, either direction)
+    friction_mep_bar: float = _num("bar", 0, 10)                                  # a
+    friction_mep_linear_bar_per_rpm: float = _num("bar/rpm", 0, 0.1)              # b
+    friction_mep_quadratic_bar_per_rpm2: float = _num("bar/rpm2", 0, 1e-3)        # c
     friction_mep_standstill_bar: float = _num("bar", 0, 10)
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from enginesim import plant
 from enginesim.plant import thermo
-from enginesim.plant.mechanics import induced_torque
+from enginesim.plant.mechanics import advance_speed, induced_torque
 from enginesim.plant.params import RPM
 
 from helpers import RESIDUALS, frozen_receivers, internal_energy, mixed_scenarios, replace, run, species_masses
@@ -105,6 +105,25 @@ def test_fixed_fuel_runs_near_rating_in_the_class_ranges(settled):
     assert max(settled.imep_bar) - min(settled.imep_bar) < 0.01 * max(settled.imep_bar)
 
 
+@pytest.mark.parametrize("speed_rpm", [-20.0, 47.0, 97.0])
+def test_running_friction_is_the_engine_files_fmep_in_speed(params64, x62, speed_rpm):
+    """No gas torque and no load: one step decelerates by dt FMEP(n) z D^2 r / (4 J), with
+    FMEP = a + b |n| + c n^2 from the engine file (docs/physics.md "Friction"), by hand,
+    to 1e-9; against the motion in either direction."""
+    m, g = x62.mechanics, x62.geometry
+    n = abs(speed_rpm)
+    fmep_pa = (m.friction_mep_bar + m.friction_mep_linear_bar_per_rpm * n
+               + m.friction_mep_quadratic_bar_per_rpm2 * n ** 2) * 1e5
+    torque = fmep_pa * g.cylinders * (g.bore_mm / 1e3) ** 2 * (g.stroke_mm / 2e3) / 4
+    inputs = replace(plant.nominal_inputs(x62, dtype="float64"), load_scale=0.0)
+    with jax.enable_x64(True):
+        omega1 = float(advance_speed(params64, jnp.float64(speed_rpm * RPM), 0.0, inputs))
+    expected = speed_rpm * RPM - math.copysign(1.0, speed_rpm) * 1e-3 * torque / m.inertia_kg_m2
+    assert omega1 == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    # the speed terms matter: 1.25 bar at rated, 1.08 at 47 rpm, 1.03 at 20 rpm
+    assert fmep_pa / 1e5 == pytest.approx({20.0: 1.027, 47.0: 1.084, 97.0: 1.25}[n], abs=0.002)
+
+
 def test_standstill_without_air_or_fuel_does_not_move(params32, x62):
     angles = np.arange(0.0, 360.0, 30.0)
     states = plant.stack([plant.init_state(params32, crank_deg=a) for a in angles])
@@ -128,21 +147,23 @@ def test_batch_equals_single_runs_float64(params64, x62):
     batch equals its run alone, bit for bit in float64. Alone, the warm diesel scenarios'
     batches skip the start-air and gas valves' flows and the pilot injection, and read
     their fault rows as one slice; in the mixed batch the others need all of them (the
-    step's batch-level skips). "Alone" is a batch of two copies:
-    XLA compiles a batch of one (or an unbatched run) to scalar code whose transcendental
-    functions round differently from the vector code (found by comparing batches of 1, 2
-    and 4: only 1 differs), so the driver never runs fewer than two rows per device. The
-    unbatched run agrees within 1e-11 of each signal's scale; integer state exactly."""
+    step's batch-level skips). Both batches have 8 rows, as the driver pads them
+    (`execution.tiling`): the mixed batch's five scenarios and three copies of the last,
+    "alone" eight copies. XLA's CPU code leaves what does not fill an 8-lane vector to a
+    scalar loop that rounds differently (the 5th row of 5 differed by one unit in the last
+    place), and compiles a batch of one to scalar code altogether: the unbatched run
+    agrees within 1e-11 of each signal's scale; integer state exactly."""
     states, inputs, scens = mixed_scenarios(x62, params64)
-    _, batch = run(params64, plant.stack(states), plant.stack(inputs), 2000, every=100, scen=plant.stack(scens))
+    pad = lambda xs: plant.stack(list(xs) + [xs[-1]] * (8 - len(xs)))
+    _, batch = run(params64, pad(states), pad(inputs), 2000, every=100, scen=pad(scens))
     for i, (s, ip, sc) in enumerate(zip(states, inputs, scens)):
-        _, alone = run(params64, plant.stack([s] * 2), plant.stack([ip] * 2), 2000, every=100,
-                       scen=plant.stack([sc] * 2))
+        _, alone = run(params64, plant.stack([s] * 8), plant.stack([ip] * 8), 2000, every=100,
+                       scen=plant.stack([sc] * 8))
         _, single = run(params64, s, ip, 2000, every=100, scen=sc)
         paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(single)[0]]
         for where, got, two, want in zip(paths, jax.tree.leaves(batch), jax.tree.leaves(alone), jax.tree.leaves(single)):
-            np.testing.assert_array_equal(got[i], two[0])
-            np.testing.assert_array_equal(two[0], two[1])
+            np.testing.assert_array_equal(got[i], two[0], err_msg=f"{where} scenario {i}")
+            np.testing.assert_array_equal(two[0], two[7])
             if np.issubdtype(want.dtype, np.integer):
                 np.testing.assert_array_equal(got[i], want)
             elif where in RESIDUALS:

@@ -328,30 +328,49 @@ def test_one_device_equals_all_devices(fused, one_device):
     assert_same_within_round_off(one_device, fused)
 
 
+def twelve():
+    """mixed() three times over, the copies renamed and with their own seeds: 12 scenarios,
+    16 rows on one device."""
+    return [s if k == 0 else dataclasses.replace(s, name=f"{s.name}_{k}", seed=s.seed + 10 * k)
+            for k in range(3) for s in mixed()]
+
+
 @pytest.mark.parametrize("mode", ["fused", "host"])
 def test_tiles_give_the_same_results(one_device, mode):
-    """tile_rows 2: the device runs its four rows as two tiles of two, one after the other
-    (in host mode each period, the carry updated in place); every table equals the run of
-    all four at once, bit for bit (a lax.map over reshaped tiles rounded differently)."""
-    whole = one_device if mode == "fused" else es.simulate("x62df", mixed(), windows=[WIN], devices=1, mode=mode)
-    res = es.simulate("x62df", mixed(), windows=[WIN], devices=1, tile_rows=2, mode=mode)
-    assert res.manifest()["tile_rows"] == 2 and whole.manifest()["tile_rows"] == 4
+    """tile_rows 8: the device runs its 16 rows as two tiles of 8, one after the other (in
+    host mode each period, the carry updated in place); every table equals the run of all
+    16 at once, bit for bit (a lax.map over reshaped tiles rounded differently). Each of
+    the first four scenarios equals its run in a batch of four (8 rows), bit for bit."""
+    whole = es.simulate("x62df", twelve(), windows=[WIN], devices=1, tile_rows=16, mode=mode)
+    res = es.simulate("x62df", twelve(), windows=[WIN], devices=1, tile_rows=8, mode=mode)
+    assert res.manifest()["tile_rows"] == 8 and whole.manifest()["tile_rows"] == 16
     for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
         pd.testing.assert_frame_equal(getattr(res, name)(), getattr(whole, name)())
+    small = one_device if mode == "fused" else es.simulate("x62df", mixed(), windows=[WIN], devices=1, mode=mode)
+    assert small.manifest()["tile_rows"] == 8
+    for name in ("timeseries", "cycles", "crank"):
+        a = getattr(whole, name)()
+        a = a[a.scenario.astype(str).isin([s.name for s in mixed()])].reset_index(drop=True)
+        a["scenario"] = a.scenario.astype(str)
+        b = getattr(small, name)().reset_index(drop=True)
+        b["scenario"] = b.scenario.astype(str)
+        pd.testing.assert_frame_equal(a, b)
 
 
-@pytest.mark.parametrize("per_dev, limit, expect", [(4, 128, (4, 4)), (128, 128, (128, 128)),
-                                                    (300, 128, (300, 100)), (257, 128, (258, 86)),
-                                                    (2048, 128, (2048, 128))])
+@pytest.mark.parametrize("per_dev, limit, expect", [(1, 128, (8, 8)), (4, 128, (8, 8)), (128, 128, (128, 128)),
+                                                    (300, 128, (312, 104)), (257, 128, (264, 88)),
+                                                    (2048, 128, (2048, 128)), (9, 8, (16, 8))])
 def test_rows_are_padded_to_equal_tiles(per_dev, limit, expect):
-    """Rows per device padded to the fewest equal tiles of at most tile_rows rows."""
+    """Rows per device padded to the fewest equal tiles of at most tile_rows rows, each a
+    multiple of 8 rows (by hand: 300 rows need 3 tiles of 100, rounded up to 104)."""
     from enginesim.execution import tiling as _tiling
     assert _tiling(per_dev, jax.local_devices(backend="cpu"), limit) == expect
 
 
-def test_bad_tile_rows_is_one_clear_error():
-    with pytest.raises(es.ScenarioError, match="tile_rows: expected an integer of at least 2, got 1"):
-        es.simulate("x62df", mixed()[:1], tile_rows=1)
+@pytest.mark.parametrize("bad", [1, 12, 0, True])
+def test_bad_tile_rows_is_one_clear_error(bad):
+    with pytest.raises(es.ScenarioError, match=f"tile_rows: expected a positive multiple of 8, got {bad!r}"):
+        es.simulate("x62df", mixed()[:1], tile_rows=bad)
 
 
 def test_options_come_in_groups_or_as_keywords():

@@ -10,6 +10,9 @@ from jax import lax
 
 # rows a CPU device steps at once (`by_tiles`), the fastest tile measured (docs/performance.md)
 TILE_ROWS_CPU = 128
+# a tile's rows are a multiple of this: 8 float32 (or 4 float64) lanes of an AVX2 vector,
+# so no row of a tile falls in a loop's scalar remainder (docs/design.md "The bit-for-bit promise")
+ROW_MULTIPLE = 8
 
 
 def by_tiles(fn, tile, out_axes, carried):
@@ -61,16 +64,24 @@ def opaque_scan(f, carry, n: int):
 
 def tiling(per_dev, devs, tile_rows):
     """(rows per device, rows per tile or None): the rows padded to a whole number of equal
-    tiles of at most tile_rows (at least 2 rows each, as a batch: see simulate)."""
+    tiles of at most tile_rows, each a multiple of ROW_MULTIPLE rows (so is a device's
+    rows where it runs them all at once, off CPU). XLA's CPU code steps a batch's arrays in
+    vectors of 8 float32 lanes and leaves the rest to a scalar loop, which rounds some
+    results differently: a row's bits depended on where its batch's size put it (the 5th
+    row of 5 in float64, every row of 4 in float32, against a batch of 8)."""
     if tile_rows is None:
         tile_rows = TILE_ROWS_CPU if devs[0].platform == "cpu" else None
-    elif isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 2:
-        raise ValueError(f"tile_rows: expected an integer of at least 2, got {tile_rows!r}")
+    elif isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 1 or tile_rows % ROW_MULTIPLE:
+        raise ValueError(f"tile_rows: expected a positive multiple of {ROW_MULTIPLE}, got {tile_rows!r}")
     if tile_rows is None:
-        return per_dev, None
+        return _round_up(per_dev, ROW_MULTIPLE), None
     n = -(-per_dev // tile_rows)
-    tile = -(-per_dev // n)
+    tile = _round_up(-(-per_dev // n), ROW_MULTIPLE)
     return n * tile, tile
+
+
+def _round_up(n, k):
+    return -(-n // k) * k
 
 
 def pad_rows(tree, n):

@@ -134,7 +134,9 @@ class PlantParams:
     pr_scale: jnp.ndarray
     # mechanics
     inertia: jnp.ndarray            # kg m2
-    fric_torque: jnp.ndarray        # N m, running
+    fric_torque: jnp.ndarray        # N m, running: the constant part a of FMEP
+    fric_torque_lin: jnp.ndarray    # N m per rad/s: b
+    fric_torque_quad: jnp.ndarray   # N m per (rad/s)^2: c
     fric_torque_stand: jnp.ndarray  # N m, sticking limit at standstill
     prop_k: jnp.ndarray             # N m / (rad/s)^2
     rated_power: jnp.ndarray        # W
@@ -237,6 +239,8 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         psi_lin=flow_function(gas.linear_flow_pressure_ratio, k),
         psi_poly=poly, pr_mid=pr_mid, pr_scale=pr_scale,
         inertia=mech.inertia_kg_m2, fric_torque=fric(mech.friction_mep_bar),
+        fric_torque_lin=fric(mech.friction_mep_linear_bar_per_rpm) / RPM,
+        fric_torque_quad=fric(mech.friction_mep_quadratic_bar_per_rpm2) / RPM ** 2,
         fric_torque_stand=fric(mech.friction_mep_standstill_bar), prop_k=prop_k,
         rated_power=spec.engine.rated_power_kw * 1e3,
         rec_load=np.asarray(rec.load_pct) / 100.0,

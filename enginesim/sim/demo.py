@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import plant
+from ..plant.mechanics import friction_torque
 from ..plant.params import BAR, RPM
 from ..spec import EngineSpec
 from ..jaxmode import entry
@@ -172,7 +173,7 @@ def steady_state(spec: EngineSpec, *, seconds: float = 40.0, dt_s: float = 1e-3,
         heat_ratio=tuple(float(h / f) if f > 0 else float("nan") for h, f in zip(heat, fuel_energy)),
         fcv_pct=float(np.mean(final_inputs.fcv_pct)),
         injection_ms=float(np.mean(final_inputs.inj_dur)) * 1e3,
-        torque_ind_knm=m_ind / 1e3, torque_fric_knm=float(params.fric_torque) / 1e3,
+        torque_ind_knm=m_ind / 1e3, torque_fric_knm=float(friction_torque(params, omega)) / 1e3,
         torque_load_knm=m_load / 1e3,
         scav_p_bar=float(jnp.interp(final.load, params.rec_load, params.rec_p_scav)) / BAR,
         compile_s=compile_s, run_s=run_s, steps=run.steps,

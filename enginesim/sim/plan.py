@@ -51,7 +51,7 @@ class Execution:
     `max_batch`, the most scenarios at once (default what fits a quarter of the memory;
     larger batches run as equal sub-batches through one program); `shape`, an
     `es.BatchShape` to pad to, so batches of different sizes share one program;
-    `tile_rows`, the most rows a device steps at once (default 128 on CPU)."""
+    `tile_rows`, the most rows a device steps at once (default 128 on CPU; a multiple of 8)."""
     mode: str = "fused"
     devices: object = None
     dtype: object = "float32"
@@ -150,11 +150,11 @@ def plan(spec, batch, timing: Timing, recording: Recording, execution: Execution
         max_batch = fitting_batch(spec, batch, n_chunk, devs)
     if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
         raise ScenarioError(f"max_batch: expected a positive integer, got {max_batch!r}")
-    # batches larger than memory run as equal sub-batches through one compiled program, each
-    # with at least two rows per device: XLA compiles a batch of one to scalar code that
-    # rounds differently from the vector code of larger batches; from two up a scenario's
-    # results do not depend on its batch, bit for bit, so a replay alone reproduces it
-    per_dev = max(-(-min(len(batch.names), max_batch) // len(devs)), 2)
+    # batches larger than memory run as equal sub-batches through one compiled program; each
+    # device's rows are padded to tiles of a multiple of 8 rows (`execution.tiling`), so a
+    # scenario's results do not depend on its batch, bit for bit, and a replay alone
+    # reproduces it
+    per_dev = -(-min(len(batch.names), max_batch) // len(devs))
     if shape.rows is not None:
         if shape.rows < min(len(batch.names), max_batch):
             raise ScenarioError(f"shape.rows: {shape.rows} rows hold fewer than the "

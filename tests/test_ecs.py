@@ -14,7 +14,7 @@ from enginesim.ecs import ReferenceECS, dualfuel, timing
 from enginesim.ecs.alarms import alarm_names, debounce, latch
 from enginesim.ecs.ccm import ccm_watch, cut_out
 from enginesim.ecs.governor import slowdown_setpoint
-from enginesim.ecs.sensing import angle_speed, pick, redundancy_alarms, vote
+from enginesim.ecs.sensing import angle_speed, interval_speed, pick, redundancy_alarms, vote
 from enginesim.ecs.sequence import (AIR, FIRING, MODE_NAMES, RUNNING, START_WAIT, STOPPED, UNKNOWN,
                                     Sequence, StartLimits, advance_sequence, retrying)
 from helpers import Wrapping
@@ -63,6 +63,48 @@ def test_disagreeing_pickups_are_voted_on_with_the_crank_angle_speed(b, third, t
     mean, _, spread = pick(values, valid, idx)
     got = vote(mean, spread, values, idx, F(third), jnp.asarray(third_ok), 1.94)
     assert float(got) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("mean_rpm", [61.0, 97.0, -30.0])
+def test_firing_interval_speed_is_the_sliding_mean_free_of_the_firing_ripple(mean_rpm):
+    """A speed with a +-5 % ripple at the firing frequency (6 cylinders: 60 deg), sampled
+    every 10 ms as the angle turned per period: each period's interval speed is 60 deg over
+    the time the crank took for its last 60 deg, by hand from the finely integrated angle,
+    to 0.3 % (the oldest period's share is interpolated), while the instantaneous speed
+    strays 5 %. Unknown (NaN, not measured) until the first 60 deg; a period without a
+    valid pickup makes it unknown until 60 deg have turned since; reverse rotation gives a
+    negative speed."""
+    period, interval, k = 0.01, 60.0, 48
+    w = abs(mean_rpm) * 6.0                                  # deg/s
+    t_fine = np.linspace(0.0, 3.0, 300_001)
+    ang = np.zeros_like(t_fine)
+    for n in range(1, len(t_fine)):
+        ang[n] = ang[n - 1] + w * (1 + 0.05 * np.sin(2 * np.pi * ang[n - 1] / interval)) * (t_fine[1] - t_fine[0])
+    times = np.arange(0.0, 3.0, period)
+    sampled = np.interp(times, t_fine, ang)
+    turned = np.diff(sampled) * np.sign(mean_rpm)
+    gap = 150                                                # this period's pickups are invalid
+    ring, seen, known = F(np.full(k, np.nan)), [], []
+    for n, d in enumerate(turned):
+        ring, rpm, measured = interval_speed(ring, F(np.nan if n == gap else d), F(period), F(interval))
+        seen.append(float(rpm))
+        known.append(bool(measured))
+    seen, known = np.array(seen), np.array(known)
+    t_now = times[1:]
+    # by hand: when the crank was 60 deg behind where it is now
+    t_back = np.interp(sampled[1:] - interval, ang, t_fine, left=np.nan)
+    want = interval / (t_now - t_back) / 6.0 * np.sign(mean_rpm)
+    first = np.argmax(known)
+    assert first > 0 and not known[:first].any() and np.all(np.isnan(seen[:first]))
+    assert 0.0 <= t_back[first] < period + 1e-9                 # known once the first 60 deg have turned
+    back_to = gap + np.argmax(known[gap:])
+    assert not known[gap:back_to].any() and back_to > gap
+    assert t_now[back_to] - t_now[gap] >= interval / w * 0.9                          # 60 deg after the gap
+    ok = known.copy()
+    assert np.allclose(seen[ok], want[ok], rtol=0.003)
+    inst = np.diff(sampled) / period / 6.0
+    assert np.ptp(inst) > 0.08 * abs(mean_rpm)              # the ripple is there to remove
+    assert np.ptp(seen[ok]) < 0.01 * abs(mean_rpm)
 
 
 def test_sensor_loss_alarm_and_the_healthy_sensor_is_used():

@@ -20,12 +20,20 @@ Decisions (all settings are estimates for the class; `ECSSettings` can change th
 - two speed pickups that disagree beyond the tolerance: the one the crank-angle pickups'
   speed (their angle's rate over the period) agrees with governs; where neither does,
   their mean (the disagreement alarm is raised either way).
+- the governor and the torque limiter act on the speed an ECS measures: the mean over the
+  last firing interval (360 deg / cylinders) from the crank-angle pickups, a window that
+  slides with each ECS period, so the fuel does not follow the firing ripple. Where that
+  is not known (both crank-angle pickups failed within the interval, or the interval took
+  longer than at the air-cut speed, 22 % of rated: a start) or disagrees with the speed
+  pickups beyond the tolerance (a stuck crank-angle pickup), on the speed pickups' reading
+  of the period. Overspeed and the sequence use the pickups'.
 - a new start order after a failed start: the start order is withdrawn (start false or
   stop) and given again; a trip back to diesel likewise needs diesel, then gas, ordered.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from functools import partial
 from dataclasses import dataclass
 
@@ -45,7 +53,7 @@ from .balancing import balance
 from .ccm import ccm_watch, cut_out
 from .governor import governor, slowdown_setpoint, torque_limit
 from .rail import rail_owner, rail_pi, rail_setpoint_bar
-from .sensing import angle_speed, pick, redundancy_alarms, vote
+from .sensing import angle_speed, interval_speed, pick, redundancy_alarms, vote
 from .sequence import (AIR, FIRING, MODE_NAMES, RUNNING, SHUTDOWN, START_WAIT, STOPPED, UNKNOWN,
                        Sequence, StartLimits, advance_sequence, retrying)
 
@@ -118,6 +126,7 @@ class ECSParams:
     crank_idx: jnp.ndarray           # (2,) the crank-angle pickups (a third speed opinion)
     crank_vote: jnp.ndarray          # 1.0: the engine has crank-angle pickups (a float: host
                                      # mode packs the parameters by dtype)
+    firing_deg: jnp.ndarray          # the firing interval, 360 / cylinders
     rail_idx: jnp.ndarray            # (2,) rail pressure sensors
     speed_tol_rpm: jnp.ndarray
     rail_tol_bar: jnp.ndarray
@@ -156,6 +165,14 @@ class ECSState:
     rail_set_bar: jnp.ndarray
     crank_deg: jnp.ndarray           # (2,) the crank-angle pickups' last readings
     crank_ok: jnp.ndarray            # (2,) bool: ... and whether they were valid
+    interval_ring: jnp.ndarray       # (K,) deg turned in each of the last K periods, latest
+                                     # first (NaN: no valid pickup): `sensing.interval_speed`
+
+
+def interval_periods(spec: EngineSpec, period_s: float) -> int:
+    """ECS periods the firing-interval speed looks back over: one firing interval at the
+    start's air-cut speed, 22 % of rated (estimate), and one more."""
+    return int(math.ceil(360.0 / spec.n_cyl / (6.0 * 0.22 * spec.engine.rated_speed_rpm) / period_s)) + 1
 
 
 def _sensor_indices(spec: EngineSpec, signal: str, required: bool = True) -> np.ndarray | None:
@@ -215,7 +232,7 @@ class ReferenceECS:
             cylinder_ccm=jnp.asarray(np.asarray(spec.ccm.cylinder_ccm) - 1, jnp.int32),
             speed_idx=jnp.asarray(_sensor_indices(spec, "speed_rpm")),
             crank_idx=jnp.asarray(np.zeros(2, np.int32) if crank is None else crank),
-            crank_vote=f(crank is not None),
+            crank_vote=f(crank is not None), firing_deg=f(360.0 / spec.n_cyl),
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
             speed_tol_rpm=f(st.speed_tol_frac * rated), rail_tol_bar=f(st.rail_tol_bar),
             disagree_s=f(st.disagree_s),
@@ -254,7 +271,8 @@ class ReferenceECS:
                         disagree_s=jnp.zeros((b, 3), dt), transfer=z, gas_blocked=no, fuel_mode=zi,
                         gas_share=z, tripped=jnp.zeros((b, 2), bool), alarms=jnp.zeros((b, len(self.alarm_names)), bool), fuel_cmd=z,
                         speed_rpm=z, rail_set_bar=z + 600.0, crank_deg=jnp.zeros((b, 2), dt),
-                        crank_ok=jnp.zeros((b, 2), bool))
+                        crank_ok=jnp.zeros((b, 2), bool),
+                        interval_ring=jnp.full((b, interval_periods(self.spec, self.period_s)), jnp.nan, dt))
 
     def step(self, state: ECSState, sensors: dict, t_s):
         """One ECS period for the batch (traced in fused mode, one jitted call otherwise)."""
@@ -311,6 +329,14 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
                                                               s.crank_ok, period)
     speed = vote(speed, speed_spread, values, ep.speed_idx, crank_rpm, crank_ok & (ep.crank_vote > 0.5),
                  ep.speed_tol_rpm)
+    # the governor's speed: the last firing interval's mean from the crank-angle pickups
+    # (the speed an ECS measures, free of the firing ripple); where it is not known or
+    # disagrees with the pickups (a stuck crank-angle pickup), the pickups' of this period
+    pickups_ok = crank_ok & (ep.crank_vote > 0.5)
+    ring, interval_rpm, measured = interval_speed(s.interval_ring, jnp.where(pickups_ok, crank_rpm * 6.0 * period,
+                                                                              jnp.nan), period, ep.firing_deg)
+    measured = measured & (jnp.abs(interval_rpm - speed) <= ep.speed_tol_rpm)
+    gov_speed = jnp.where(measured, interval_rpm, speed)
     rail_bar, rail_ok, rail_spread = pick(values, valid, ep.rail_idx)
     speed_dis, speed_lost, t_speed = redundancy_alarms(valid, ep.speed_idx, speed_spread, ep.speed_tol_rpm,
                                                        s.disagree_s[0], period, ep.disagree_s)
@@ -334,9 +360,10 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     rel = speed / ep.rated_rpm
     integ = jnp.where(s.seq.mode == UNKNOWN, jnp.clip(rel * rel, 0.0, 1.0), s.gov_integ)
     fueling = (m == FIRING) | (m == RUNNING)
-    limit = jnp.where(m == FIRING, ep.start_fuel_limit, jnp.minimum(torque_limit(rel), 1.1))
+    gov_rel = gov_speed / ep.rated_rpm
+    limit = jnp.where(m == FIRING, ep.start_fuel_limit, jnp.minimum(torque_limit(gov_rel), 1.1))
     target_rpm = slowdown_setpoint(jnp.nan_to_num(setpoint, nan=0.0), slowdown, ep.slowdown_rpm)
-    fuel_cmd, integ = governor(integ, rel, target_rpm / ep.rated_rpm, limit, ep.gov_kp, ep.gov_ki, period)
+    fuel_cmd, integ = governor(integ, gov_rel, target_rpm / ep.rated_rpm, limit, ep.gov_kp, ep.gov_ki, period)
     fuel_cmd = jnp.where(fueling, fuel_cmd, 0.0)
     integ = jnp.where(fueling, integ, jnp.where((m == AIR) | (m == START_WAIT), 0.5 * ep.start_fuel_limit, integ))
 
@@ -387,7 +414,8 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
                      disagree_s=jnp.stack([t_speed, t_rail, df.t_pilot]), transfer=df.transfer,
                      gas_blocked=df.blocked, fuel_mode=df.fuel_mode, gas_share=df.gas_share, tripped=tripped,
                      alarms=jnp.stack([jnp.asarray(a, bool) for a in flags]), fuel_cmd=fuel_cmd,
-                     speed_rpm=speed, rail_set_bar=rail_set, crank_deg=crank_deg, crank_ok=crank_valid)
+                     speed_rpm=speed, rail_set_bar=rail_set, crank_deg=crank_deg, crank_ok=crank_valid,
+                     interval_ring=ring)
     return state, commands
 
 

@@ -31,6 +31,32 @@ def angle_speed(values, valid, idx, prev, prev_ok, period):
     return rpm, n > 0, a, ok
 
 
+def interval_speed(ring, turned_deg, period, interval_deg):
+    """The mean speed over the last firing interval (`interval_deg`, 360 deg / cylinders),
+    what an ECS measures from its crank-angle pickups, free of the firing ripple, updated
+    every ECS period: a sliding window over the angle turned in each of the last K periods.
+
+    ring (K,): those angles (deg), latest first; NaN for a period without a valid pickup.
+    turned_deg: this period's. The window reaches back to where the angles add up to
+    `interval_deg`, the oldest period's share interpolated. Returns (ring, rpm, measured):
+    the new ring; the interval's mean speed in rpm, signed as the rotation; measured False
+    where the last K periods turned through less than the interval (standstill, a slow
+    start) or a period within it had no valid pickup."""
+    ring = jnp.concatenate([jnp.reshape(turned_deg, (1,)).astype(ring.dtype), ring[:-1]])
+    w = jnp.abs(ring)
+    total = jnp.cumsum(w)                      # NaN from a period without a pickup onwards
+    crossed = total >= interval_deg
+    measured = jnp.any(crossed)
+    j = jnp.argmax(crossed)
+    wj = w[j]
+    frac = (interval_deg - (total[j] - wj)) / jnp.where(wj > 0.0, wj, 1.0)
+    t = (j.astype(ring.dtype) + frac) * period
+    inside = jnp.arange(ring.shape[0]) <= j
+    sign = jnp.where(jnp.sum(jnp.where(inside, ring, 0.0)) < 0.0, -1.0, 1.0)
+    rpm = jnp.where(measured, sign * interval_deg / (6.0 * jnp.where(measured, t, 1.0)), jnp.nan)
+    return ring, rpm, measured
+
+
 def vote(mean, spread, values, idx, third, third_ok, tol):
     """Two readings that disagree beyond tol (spread, from `pick`) and a third opinion: the
     reading nearer the third where it lies within tol of it (two out of three agree),

@@ -227,16 +227,31 @@ def _warning(message, category, filename, lineno, file=None, line=None):
     print(f"enginesim: warning: {message}", file=file or sys.stderr)
 
 
-@entry
-def main(argv=None) -> int:
+def commands_text(parser: argparse.ArgumentParser) -> str:
+    """What `enginesim` with no command prints: the usage line, then each command of
+    `parser` (as `parser()` builds it) on one line with its help."""
+    width = max(map(len, parser.commands))
+    return "\n".join([f"usage: {parser.prog} [--version] COMMAND [ARGS]   ({parser.prog} COMMAND --help: its options)",
+                      "", "commands:", *(f"  {n:{width}}  {h}" for n, h in parser.commands.items())]) + "\n"
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line's parser: every command and option (`main` runs it)."""
+    from . import __version__
     p = _Parser(prog="enginesim", description="Batch simulator of two-stroke marine engines.")
-    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
-    sub.add_parser("engines", help="list the bundled engines").set_defaults(fn=_cmd_engines)
-    it = sub.add_parser("interface", help="the signals a controller reads and the commands it writes")
+    p.add_argument("--version", action="version", version=f"enginesim {__version__}")
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND", parser_class=_Parser)
+    p.commands = {}
+
+    def add(name, help):
+        p.commands[name] = help
+        return sub.add_parser(name, help=help)
+    add("engines", help="list the bundled engines").set_defaults(fn=_cmd_engines)
+    it = add("interface", help="the signals a controller reads and the commands it writes")
     it.add_argument("engine", help="bundled engine name or engine TOML path")
     it.add_argument("--format", choices=["md", "csv", "json"], default="md", help="output format (default md)")
     it.set_defaults(fn=_cmd_interface)
-    d = sub.add_parser("demo", help="run an engine at fixed fuel and print its steady state")
+    d = add("demo", help="run an engine at fixed fuel and print its steady state")
     d.add_argument("--engine", default="x62df", help="bundled name or engine TOML path (default x62df)")
     d.add_argument("--seconds", type=_finite, default=40.0, help="simulated time (default 40)")
     d.add_argument("--dt-ms", type=_finite, default=1.0, help="plant step in ms (default 1)")
@@ -247,7 +262,7 @@ def main(argv=None) -> int:
     d.add_argument("--batch", type=_positive, default=1, help="run this many copies at once (throughput)")
     d.set_defaults(fn=_cmd_demo)
 
-    r = sub.add_parser("run", help="run a campaign file into a results directory")
+    r = add("run", help="run a campaign file into a results directory")
     r.add_argument("campaign", help="campaign TOML file")
     r.add_argument("--out", required=True, help="results directory (new, or the interrupted one with --resume)")
     r.add_argument("--shard", help="run the K-th of N deterministic slices, e.g. 2/4")
@@ -266,26 +281,26 @@ def main(argv=None) -> int:
     r.add_argument("--force", action="store_true",
                    help="run a campaign beyond the limits of scenarios, steps or results size (docs/campaign-format.md)")
     r.set_defaults(fn=_cmd_run)
-    j = sub.add_parser("judge", help="re-judge a results directory (edited requirements, no re-simulation)")
-    j.add_argument("dir")
+    j = add("judge", help="re-judge a results directory (edited requirements, no re-simulation)")
+    j.add_argument("dir", help="a complete results directory")
     j.add_argument("--campaign", help="campaign file whose requirements to use (default: DIR/campaign.toml)")
     j.set_defaults(fn=_cmd_judge)
-    m = sub.add_parser("merge", help="join shard directories of one campaign into one")
+    m = add("merge", help="join shard directories of one campaign into one")
     m.add_argument("out", help="new results directory")
     m.add_argument("shards", nargs="+", help="shard results directories")
     m.set_defaults(fn=_cmd_merge)
-    sh = sub.add_parser("show", help="summary, pass/fail counts per requirement, worst margins")
-    sh.add_argument("dir")
+    sh = add("show", help="summary, pass/fail counts per requirement, worst margins")
+    sh.add_argument("dir", help="a judged results directory")
     sh.add_argument("--worst", type=_positive, default=10, help="how many worst margins (default 10)")
     sh.set_defaults(fn=_cmd_show)
-    df = sub.add_parser("diff", help="compare two runs: verdict flips, eroded margins, new errors, wall time")
-    df.add_argument("old")
-    df.add_argument("new")
+    df = add("diff", help="compare two runs: verdict flips, eroded margins, new errors, wall time")
+    df.add_argument("old", help="the earlier night's judged results directory")
+    df.add_argument("new", help="the later night's judged results directory")
     df.add_argument("--tol", type=_finite, default=0.25,
                     help="flag a passing margin that shrank by more than this fraction (default 0.25)")
     df.add_argument("--abs-tol", type=_finite, default=0.0, help="... and by more than this, in its unit")
     df.set_defaults(fn=_cmd_diff)
-    fz = sub.add_parser("fuzz", help="search fault scenarios that violate the campaign's requirements")
+    fz = add("fuzz", help="search fault scenarios that violate the campaign's requirements")
     fz.add_argument("campaign", help="campaign TOML file: its scenarios are the operating points to fault")
     fz.add_argument("--budget", type=_positive, required=True, help="most simulations to spend")
     fz.add_argument("--batch", type=_positive, help="scenarios simulated at once (default: [fuzz] batch, 32)")
@@ -297,8 +312,8 @@ def main(argv=None) -> int:
     fz.add_argument("--quiet", action="store_true", help="no progress lines")
     _controller_options(fz)
     fz.set_defaults(fn=_cmd_fuzz)
-    pl = sub.add_parser("plot", help="write PNG plots of a results directory")
-    pl.add_argument("dir")
+    pl = add("plot", help="write PNG plots of a results directory")
+    pl.add_argument("dir", help="a judged results directory")
     pl.add_argument("--scenario", action="append", metavar="PATTERN",
                     help="scenarios to plot (fnmatch; repeatable; default all)")
     pl.add_argument("--signal", action="append", metavar="NAME",
@@ -312,11 +327,22 @@ def main(argv=None) -> int:
                     help="a requirement's margin over two sweep parameters (repeatable)")
     pl.add_argument("--out", help="output directory (default DIR/plots)")
     pl.set_defaults(fn=_cmd_plot)
-    rp = sub.add_parser("report", help="write a self-contained HTML report of a results directory")
-    rp.add_argument("dir")
+    rp = add("report", help="write a self-contained HTML report of a results directory")
+    rp.add_argument("dir", help="a judged results directory")
     rp.add_argument("--out", help="HTML file (default DIR/report.html)")
     rp.set_defaults(fn=_cmd_report)
+    return p
+
+
+@entry
+def main(argv=None) -> int:
+    """Run the command line (`argv`: its arguments, default sys.argv[1:]); returns the exit
+    code. No command: the command list on stdout, exit 0."""
+    p = parser()
     args = p.parse_args(argv)
+    if args.cmd is None:
+        print(commands_text(p), end="")
+        return 0
     from .execution.devices import enable_compilation_cache
     enable_compilation_cache()
     from .testbench.runner import RunError

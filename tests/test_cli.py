@@ -33,3 +33,46 @@ def test_bad_usage_exits_2(capsys):
         raise AssertionError("no exit")
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seconds" in err[0]
+
+
+def test_version_prints_the_package_version(capsys):
+    import enginesim
+    try:
+        main(["--version"])
+    except SystemExit as e:
+        assert e.code == 0
+    else:  # pragma: no cover
+        raise AssertionError("no exit")
+    assert capsys.readouterr().out.strip() == f"enginesim {enginesim.__version__}"
+
+
+def _commands(capsys) -> dict:
+    """{command: help} as `enginesim` with no arguments lists them (exit 0, one line each)."""
+    assert main([]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = out[out.index("commands:") + 1:]
+    assert rows and all(r.startswith("  ") and len(r.split(None, 1)) == 2 for r in rows), out
+    return dict(r.split(None, 1) for r in rows)
+
+
+def test_no_arguments_lists_every_command_on_one_line(capsys):
+    cmds = _commands(capsys)
+    assert {"run", "judge", "merge", "show", "diff", "fuzz", "plot", "report", "interface", "engines",
+            "demo"} <= set(cmds)
+    assert cmds["run"] == "run a campaign file into a results directory"
+
+
+def test_every_positional_argument_of_every_command_has_help(capsys):
+    for cmd in _commands(capsys):
+        try:
+            main([cmd, "--help"])
+        except SystemExit as e:
+            assert e.code == 0
+        text = capsys.readouterr().out
+        if "positional arguments:" not in text:
+            continue
+        section = text.split("positional arguments:", 1)[1].split("\n\n", 1)[0].splitlines()[1:]
+        names = [line.split() for line in section if line.startswith("  ") and not line.startswith("    ")]
+        assert names, (cmd, text)
+        for words in names:     # "  dir    a judged results directory": the name, then its help
+            assert len(words) >= 2, f"{cmd}: positional {words[0]!r} has no help"

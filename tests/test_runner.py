@@ -169,6 +169,18 @@ def test_replay_of_one_scenario_gives_the_same_verdicts(campaign_file, full, tmp
     pd.testing.assert_frame_equal(one.verdicts, mine, check_exact=True)
 
 
+def test_the_progress_bar_says_compiling_counts_batches_and_ends_once(campaign_file, full, tmp_path, capsys):
+    from enginesim import cli
+    assert cli.main(["run", str(campaign_file), "--out", str(tmp_path / "bar"), "--only", "warm_6*",
+                     "--batch", "1"]) == 0
+    err = capsys.readouterr().err
+    draws = [d.strip() for d in err.replace("\r", "\n").splitlines() if "sim-s" in d]
+    assert "compiling" in draws[0] and "0%" in draws[0]
+    final = [d for d in draws if "100%" in d]
+    assert len(final) == 1 and "scenarios 2/2, batches 2/2" in final[0], draws
+    assert draws[-1] == final[0] and "shards" not in err
+
+
 def test_judge_rejudges_and_diff_finds_flip_and_erosion(full, tmp_path):
     night2 = tmp_path / "night2"
     shutil.copytree(full.path, night2)

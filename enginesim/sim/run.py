@@ -151,11 +151,15 @@ def _failures(params, batch, state, hl, n_real, n_ecs, reason) -> dict:
 
 
 def _progress(progress, total):
+    """progress: True (a bar over the records, reading "compiling" until the first chunk is
+    in), a callable given the fraction done, or None."""
     if progress is True:
         from tqdm.auto import tqdm
-        bar = tqdm(total=total, unit="rec", leave=False)
+        bar = tqdm(total=total, unit="rec", leave=False, postfix="compiling")
 
         def update(n, _last=[0]):
+            if bar.postfix:
+                bar.set_postfix_str("", refresh=False)
             bar.update(n - _last[0])
             _last[0] = n
             if n >= total:

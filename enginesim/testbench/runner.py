@@ -109,32 +109,46 @@ def _fault_spec(sc) -> str:
 
 
 class _Progress:
-    """A bar over simulated scenario-seconds: scenarios done, simulated s per s, time left."""
+    """A bar over simulated scenario-seconds: scenarios and batches done, simulated s per
+    s, time left. It reads "compiling" until the first chunk of records is in (the first
+    program compiles for seconds before any), and its final line is drawn once, when it
+    closes."""
 
-    def __init__(self, total_s, n, enabled, shards=0):
-        self.bar, self.shards, self.shards_done = None, shards, 0
+    def __init__(self, total_s, n, enabled, batches=0):
+        self.bar, self.batches, self.batches_done = None, batches, 0
+        self.n, self.done, self.base, self.last = n, 0, 0.0, 0.0
         if enabled:
             from tqdm.auto import tqdm
-            self.bar = tqdm(total=round(total_s, 1), unit="sim-s", unit_scale=True, dynamic_ncols=True,
+            self.bar = tqdm(total=total_s, unit="sim-s", unit_scale=True, dynamic_ncols=True,
                             bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s [{elapsed}<{remaining}, "
-                                       "{rate_fmt}{postfix}]")
-        self.n, self.done, self.base, self.last = n, 0, 0.0, 0.0
+                                       "{rate_fmt}{postfix}]", postfix="compiling")
+
+    def _to(self, value):
+        """Advance the bar to `value` sim-s: drawn now, except at the end, which `close` draws."""
+        if value >= self.bar.total * (1 - 1e-9):
+            self.bar.n = self.bar.total
+        else:
+            self.bar.update(value - self.last)
+        self.last = value
+
+    def _postfix(self) -> str:
+        return f"scenarios {self.done}/{self.n}, batches {self.batches_done}/{self.batches}"
 
     def batch(self, sim_s):
         def update(frac):
             if self.bar is not None:
-                self.bar.update(self.base + frac * sim_s - self.last)
-                self.last = self.base + frac * sim_s
+                if self.bar.postfix == "compiling":
+                    self.bar.set_postfix_str(self._postfix(), refresh=False)
+                self._to(self.base + frac * sim_s)
         return update
 
     def finished(self, n, sim_s):
         self.done += n
         self.base += sim_s
+        self.batches_done += 1
         if self.bar is not None:
-            self.bar.update(self.base - self.last)
-            self.last = self.base
-            self.shards_done += 1
-            self.bar.set_postfix_str(f"scenarios {self.done}/{self.n}, shards {self.shards_done}/{self.shards}")
+            self.bar.set_postfix_str(self._postfix(), refresh=False)
+            self._to(self.base)
 
     def close(self):
         if self.bar is not None:
@@ -236,7 +250,7 @@ def run_campaign(campaign: Campaign | str | Path, out, *, shard=None, resume=Fal
             for k, spec in specs.items():
                 rows = max((len(g) for g in groups if g[0].engine == k), default=1)
                 shapes[k] = BatchShape(rows=rows).fit(spec, [e.scenario for e in entries if e.engine == k])
-            bar = _Progress(sum(e.scenario.duration_s for e in todo), len(todo), progress, shards=len(groups))
+            bar = _Progress(sum(e.scenario.duration_s for e in todo), len(todo), progress, batches=len(groups))
             started = datetime.now(timezone.utc).isoformat()
             try:
                 if client is not None:

@@ -6,6 +6,7 @@ module, factory, mode or first commands, requirement names the controller does n
 declare), each one line with exit 2 and nothing written."""
 import json
 import os
+import shlex
 import subprocess
 import sys
 import textwrap
@@ -91,20 +92,23 @@ def test_an_entry_beside_the_campaign_file_is_run_and_recorded(night):
     assert props["replay"].startswith(f"enginesim run {f.resolve()} --only ")
 
 
-def test_command_line_options_override_the_file_and_travel_into_the_replay(night, tmp_path):
+def test_command_line_options_override_the_file_and_travel_into_the_replay(night, tmp_path, monkeypatch):
     f, _ = night
     out = tmp_path / "r"
-    assert cli.main(["run", str(f), "--out", str(out), "--quiet", "--controller-setting", "detect_s=0.3"]) == 0
+    monkeypatch.chdir(f.parent)         # the campaign named relative to the working directory
+    assert cli.main(["run", f.name, "--out", str(out), "--quiet", "--controller-setting", "detect_s=0.3"]) == 0
     m = json.loads((out / "manifest.json").read_text())
     assert m["controller"]["settings"] == {"detect_s": 0.3}
     props = [p.get("value") for p in ET.parse(out / "junit.xml").getroot().iter("property") if p.get("name") == "replay"]
     assert props[0].endswith("--controller outside_ecs:make --controller-setting detect_s=0.3")
-    # the replay command, run from another working directory, reproduces the scenario
-    replay = props[0].split()
-    i = replay.index("--out")
-    replay[i + 1] = str(tmp_path / "replay")
+    # the replay command, run as it is from inside the run's directory, reproduces the
+    # scenario with the run's controller options, beside that directory
+    replay = shlex.split(props[0])
+    assert Path(replay[2]) == f.resolve() and Path(replay[replay.index("--out") + 1]).is_absolute()
+    monkeypatch.chdir(out)
     assert cli.main(replay[1:] + ["--quiet"]) == 0
-    r = json.loads((tmp_path / "replay" / "manifest.json").read_text())
+    scenario = replay[replay.index("--only") + 1]
+    r = json.loads((tmp_path / f"r-replay-{scenario}" / "manifest.json").read_text())
     assert r["controller"]["settings"] == {"detect_s": 0.3} and r["scenarios"] == 1
 
 

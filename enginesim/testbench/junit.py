@@ -6,6 +6,7 @@ failed numerically or crashed, skipped = the requirement's anchor did not occur,
 failed where the failure is known (xfail, with the reason in the message)."""
 from __future__ import annotations
 
+import glob
 import math
 import shlex
 import socket
@@ -16,11 +17,15 @@ from .requirements import FAILING
 from ..sim.resultfiles import write_atomic
 
 
-def replay_command(campaign_file: str, scenario: str, controller_args=()) -> str:
-    """The command that replays one scenario alone, with the run's controller options (from
-    any working directory: the campaign file's path is absolute)."""
-    args = ["enginesim", "run", str(Path(campaign_file).resolve()), "--only", scenario, "--out",
-            f"replay-{scenario}", *controller_args]
+def replay_command(campaign_file: str, scenario: str, controller_args=(), results=".") -> str:
+    """The command that replays one scenario alone, with the run's controller options
+    (`controller_args`, as the manifest records them), from any working directory: the
+    campaign file's path is absolute and so is the new results directory, `<results>-replay-
+    <scenario>` beside the run's `results` directory. The scenario's name is matched
+    literally (an fnmatch pattern with its special characters escaped)."""
+    out = Path(results).absolute()
+    args = ["enginesim", "run", str(Path(campaign_file).resolve()), "--only", glob.escape(scenario), "--out",
+            str(out.parent / f"{out.name}-replay-{scenario}"), *controller_args]
     return shlex.join(args)
 
 
@@ -52,7 +57,7 @@ def write_junit(path, campaign, scenarios, verdicts, manifest) -> Path:
         props = ET.SubElement(suite, "properties")
         for name, value in (("seed", row.seed), ("scenario_hash", getattr(row, "scenario_hash", "")),
                             ("engine", getattr(row, "engine", "")), ("status", row.status),
-                            ("faults", getattr(row, "faults", "")), ("replay", replay_command(src, row.scenario, manifest.get("controller_args", ())))):
+                            ("faults", getattr(row, "faults", "")), ("replay", replay_command(src, row.scenario, manifest.get("controller_args", ()), path.parent))):
             ET.SubElement(props, "property", name=name, value=str(value))
         for r in v.itertuples(index=False):
             case = ET.SubElement(suite, "testcase", name=r.requirement, classname=f"{campaign.name}.{row.scenario}",

@@ -618,13 +618,20 @@ def _manifest(campaign, entries, run_info, done) -> dict:
     s = campaign.settings
     specs = {k: load_engine(k) for k in dict.fromkeys(e.engine for e in entries)}
     return {**manifest_common(s.dt_s, [e.scenario for e in entries]), "campaign": campaign.name,
-            "campaign_file": campaign.source, "campaign_hash": campaign.digest,
+            "campaign_file": _absolute(campaign.source), "campaign_hash": campaign.digest,
             "engines": {v.name: v.digest() for v in specs.values()},
             "engine_hash": next(iter(specs.values())).digest() if specs else None,
             "ecs_period_s": s.ecs_period_s, "record_hz": s.record_hz, "dtype": s.dtype, **run_info,
             "ended": datetime.now(timezone.utc).isoformat(),
             "batches": {k: {"scenarios": len(v["scenarios"]), "wall_s": v["wall_s"]} for k, v in done.items()},
             "wall_s": sum(v["wall_s"] for v in done.values())}
+
+
+def _absolute(source: str) -> str:
+    """A campaign's source as an absolute path where it names a file (a replay command and
+    `judge` work from any directory), else as it is (a campaign parsed from a string)."""
+    p = Path(source)
+    return str(p.resolve()) if p.is_file() else source
 
 
 def judge_dir(out, campaign: Campaign | None = None, *, manifest=None, lock: bool = True) -> Outcome:

@@ -2,17 +2,22 @@
 cylinder or pump index (docs/design.md: `rail_p_bar`, `p_cyl_bar_3`, `t_s`)."""
 from __future__ import annotations
 
-UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "l", "s")
+UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "l", "s", "g")
+# suffixes written otherwise as units: `t_cyl_k` in K, `exh_out_t_c` in degC
+SUFFIX_UNITS = {"k": "K", "c": "degC"}
 # columns whose name carries no unit suffix
-DIMENSIONLESS = {"gas_share": "1", "ecs_mode": "code", "fuel_mode": "code", "cycle": "count"}
+DIMENSIONLESS = {"gas_share": "1", "lambda": "1", "ecs_mode": "code", "fuel_mode": "code", "cycle": "count"}
 
 
 def unit_of(name: str) -> str:
-    """`p_cyl_bar_3` -> "bar", `t_s` -> "s", `gas_share` -> "1"; "" if the name has none.
+    """`p_cyl_bar_3` -> "bar", `t_s` -> "s", `gas_share` and `lambda_2` -> "1", `t_cyl_k_1` ->
+    "K", `exh_out_t_c_1` -> "degC"; "" if the name has none.
     Wildcards and indices at the end are skipped (`pmax_bar_*` -> "bar")."""
-    if name in DIMENSIONLESS:
-        return DIMENSIONLESS[name]
     parts = name.split("_")
     while parts and (parts[-1].isdigit() or any(c in parts[-1] for c in "*?[]")):
         parts.pop()
-    return parts[-1] if len(parts) > 1 and parts[-1] in UNITS else ""
+    if name in DIMENSIONLESS or "_".join(parts) in DIMENSIONLESS:
+        return DIMENSIONLESS.get(name) or DIMENSIONLESS["_".join(parts)]
+    if len(parts) < 2:
+        return ""
+    return parts[-1] if parts[-1] in UNITS else SUFFIX_UNITS.get(parts[-1], "")

@@ -7,7 +7,8 @@ pandas in and pandas out (no JAX, no matplotlib).
   paths (`initial.crank_deg`, `faults[0].ccm`, `load.scale`, `commands[0].speed_setpoint_rpm`,
   `engine`, ...), so a sweep axis is a column; `sweep_axes` names those that vary.
 - `series(tables, scenario, signal)`: a signal of one scenario over time, for timeseries and
-  cycle columns and the derived `speed_cycle_rpm`, `pmax_spread_bar`, `imep_spread_bar`.
+  cycle columns and the derived `speed_cycle_rpm`, `pmax_spread_bar`, `imep_spread_bar`;
+  `code_names(tables, signal)`: the names of an integer-coded one's codes (`ecs_mode`).
 - `scenario_verdicts`, `worst_scenarios`: one verdict per scenario, the worst ones first.
 - `start_metrics`, `dropout_metrics`: what a start sweep and a CCM dropout sweep are judged
   by (time to setpoint and overshoot; speed drop and rail dip).
@@ -215,6 +216,18 @@ def _derived_sources(cycles: pd.DataFrame, name: str) -> list[str]:
         return ["t_s"] if "t_s" in cycles.columns else []
     base = name.replace("_spread", "")
     return [c for c in cycles.columns if re.fullmatch(re.escape(base) + r"_\d+", c)]
+
+
+def code_names(results, signal: str) -> dict:
+    """{code: name} of an integer-coded timeseries signal (`ecs_mode`, `fuel_mode`) as its
+    `<signal>_name` column pairs them in these results; {} for any other signal (or a
+    controller that names no codes)."""
+    from ..sim.schema import NAME_SUFFIX
+    ts = tables(results).timeseries
+    if signal + NAME_SUFFIX not in ts.columns or not len(ts):
+        return {}
+    pairs = ts[[signal, signal + NAME_SUFFIX]].drop_duplicates()
+    return {int(c): str(n) for c, n in sorted(zip(pairs[signal], pairs[signal + NAME_SUFFIX]))}
 
 
 def series(results, scenario: str, signal: str) -> pd.DataFrame:

@@ -121,6 +121,7 @@ def traces(data, signals, *, scenarios=None, color_by=None, t_range=None, bands=
     colour per scenario), "verdict" (worst verdict of each scenario), a sweep parameter
     (`initial.crank_deg`, `faults[0].ccm`, ...: a colour bar or a legend) or a
     {scenario: value} mapping. `bands`: {signal: (min, max)} shaded (a requirement's band).
+    An integer-coded signal (`ecs_mode`, `fuel_mode`) has its codes' names as y tick labels.
     Lines carry the scenario name as gid."""
     t = _tables(data)
     signals = [signals] if isinstance(signals, str) else list(signals)
@@ -143,6 +144,9 @@ def traces(data, signals, *, scenarios=None, color_by=None, t_range=None, bands=
             y0, y1 = ax.get_ylim()
             ax.axhspan(lo if lo is not None else min(y0, hi), hi if hi is not None else max(y1, lo),
                        color="tab:green", alpha=0.12, lw=0)
+        named = analysis.code_names(t, sig)
+        if named:       # an integer code (ECS mode, fuel mode): its names on the axis
+            ax.set_yticks(list(named), labels=[f"{n} ({c})" for c, n in named.items()])
         ax.set_ylabel(_label(sig))
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")

@@ -17,6 +17,7 @@ from .. import analysis
 
 from . import plots
 from . import AnalysisError
+from ..sim.results import final_names
 from ..testbench.requirements import VERDICTS, shown_verdicts
 
 MAX_PLOTTED = 40          # failed scenarios with plots; the rest are listed, still by name
@@ -80,10 +81,13 @@ def _bands(t) -> dict:
     return {} if c is None else {r.name: (r.min, r.max) for r in c.requirements}
 
 
-def _failure_section(t, name: str, bands: dict, plot: bool) -> str:
+def _failure_section(t, name: str, bands: dict, plot: bool, ended: dict) -> str:
+    """`ended`: {code column: name} of the modes the scenario ended in."""
     sc = t.scenarios[t.scenarios.scenario == name].iloc[0]
     v = t.verdicts[(t.verdicts.scenario == name) & t.verdicts.verdict.isin(["fail", "xpass", "error"])]
     out = [f'<h3 id="{_e(name)}">{_e(name)}</h3>']
+    if ended:
+        out.append(f'<p class="note">ended in {_e(", ".join(f"{c} {n}" for c, n in ended.items()))}</p>')
     if sc.status != "ok":
         out.append(f'<p class="error">simulation {_e(sc.status)} at {_e(_num(sc.failed_t_s, "s"))}: '
                    f"{_e(sc.failed_stage)}: {_e(sc.failed_detail)}</p>")
@@ -138,7 +142,9 @@ def render(results, n_worst: int = 15) -> str:
         if len(failed) > MAX_PLOTTED:
             parts.append(f'<p class="note">plots for the first {MAX_PLOTTED}; the others are listed without</p>')
         bands = _bands(t)
-        parts += [_failure_section(t, n, bands, plot=i < MAX_PLOTTED) for i, n in enumerate(failed)]
+        ends = final_names(t.timeseries)
+        parts += [_failure_section(t, n, bands, plot=i < MAX_PLOTTED, ended=ends.get(n, {}))
+                  for i, n in enumerate(failed)]
     else:
         parts.append('<p class="pass">every requirement passes</p>')
     w = _worst(v, n_worst)

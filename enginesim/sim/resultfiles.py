@@ -71,14 +71,15 @@ def write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def write_parquet(df, path: Path) -> None:
+def write_parquet(df, path: Path, legend: dict | None = None) -> None:
     """Atomically, with each column's unit in its field metadata and all of them, with the
-    table's name, in the schema metadata (key "enginesim"). `df`: a DataFrame, or an
-    iterable of DataFrames with the same columns written one row group each (memory then
-    holds one of them at a time)."""
+    table's name, in the schema metadata (key "enginesim": "table", "units", and "codes",
+    the `legend` {code column: {code: name}} of its integer-coded columns, where given).
+    `df`: a DataFrame, or an iterable of DataFrames with the same columns written one row
+    group each (memory then holds one of them at a time)."""
     frames = iter([df] if isinstance(df, pd.DataFrame) else df)
     first = next(frames)
-    schema = _schema(pa.Table.from_pandas(first, preserve_index=False), path)
+    schema = _schema(pa.Table.from_pandas(first, preserve_index=False), path, legend)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with pq.ParquetWriter(tmp, schema) as w:
         for frame in itertools.chain([first], frames):
@@ -86,13 +87,31 @@ def write_parquet(df, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _schema(table: pa.Table, path: Path) -> pa.Schema:
+def _schema(table: pa.Table, path: Path, legend=None) -> pa.Schema:
     units = {c: unit_of(c) for c in table.column_names}
-    schema = pa.schema([f.with_metadata({"unit": units[f.name]}) if units[f.name] else f for f in table.schema],
-                       metadata={**(table.schema.metadata or {}),
-                                 b"enginesim": json.dumps({"table": "timeseries" if path.parent.name == "timeseries" else path.stem,
-                                                           "units": {k: v for k, v in units.items() if v}}).encode()})
-    return schema
+    meta = {"table": "timeseries" if path.parent.name == "timeseries" else path.stem,
+            "units": {k: v for k, v in units.items() if v}}
+    codes = {c: {str(k): v for k, v in sorted(names.items())} for c, names in (legend or {}).items()
+             if c in table.column_names}
+    if codes:
+        meta["codes"] = codes
+    return pa.schema([f.with_metadata({"unit": units[f.name]}) if units[f.name] else f for f in table.schema],
+                     metadata={**(table.schema.metadata or {}), b"enginesim": json.dumps(meta).encode()})
+
+
+def read_legend(path) -> dict:
+    """{code column: {code: name}} from the schema metadata of a Parquet file, or of a
+    dataset directory's first part (the timeseries); {} where it records none."""
+    path = Path(path)
+    files = sorted(path.glob("*.parquet")) if path.is_dir() else [path]
+    if not files:
+        return {}
+    try:
+        meta = pq.read_schema(files[0]).metadata or {}
+        codes = json.loads(meta.get(b"enginesim", b"{}")).get("codes", {})
+    except (OSError, pa.ArrowException, ValueError) as e:
+        raise RunError(f"{files[0]}: corrupt or unreadable Parquet ({_first_line(e)})") from None
+    return {c: {int(k): v for k, v in names.items()} for c, names in codes.items()}
 
 
 def git_revision() -> str | None:
@@ -112,8 +131,22 @@ def package_versions() -> dict:
             "pyarrow": pa.__version__}
 
 
-def read_timeseries(path: Path, names) -> pd.DataFrame:
-    """The Parquet dataset in scenario order, then time (parts are written chunk by chunk)."""
-    df = read_parquet(path)
+def dataset_columns(path) -> list[str]:
+    """The columns of a Parquet dataset directory (its first part's), [] without parts."""
+    files = sorted(Path(path).glob("*.parquet"))
+    if not files:
+        return []
+    try:
+        return pq.read_schema(files[0]).names
+    except (OSError, pa.ArrowException) as e:
+        raise RunError(f"{files[0]}: corrupt or unreadable Parquet ({_first_line(e)})") from None
+
+
+def read_timeseries(path: Path, names, columns=None) -> pd.DataFrame:
+    """The Parquet dataset in scenario order, then time (parts are written chunk by chunk);
+    `columns`: only these (scenario and t_s always)."""
+    if columns is not None:
+        columns = list(dict.fromkeys(["scenario", "t_s", *columns]))
+    df = read_parquet(path, columns=columns) if columns is not None else read_parquet(path)
     order = pd.Categorical(df.scenario, categories=list(names), ordered=True)
     return df.assign(_o=order).sort_values(["_o", "t_s"], kind="stable").drop(columns="_o").reset_index(drop=True)

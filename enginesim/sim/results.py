@@ -13,9 +13,10 @@ import numpy as np
 import pandas as pd
 
 from .records import CYCLE_VALUES, signal_order
-from .resultfiles import (git_revision, package_versions, read_json, read_parquet, read_timeseries, write_atomic,
-                          write_parquet)
-from .schema import CRANK_KEYS, CYCLE_KEYS, EVENT_COLUMNS, RAILS, SCENARIO_COLUMNS, TABLES, TIMESERIES_KEYS
+from .resultfiles import (git_revision, package_versions, read_json, read_legend, read_parquet, read_timeseries,
+                          write_atomic, write_parquet)
+from .schema import (COLUMN_TYPES, CRANK_KEYS, CYCLE_KEYS, EVENT_COLUMNS, NAME_SUFFIX, NAMED_CODES, RAILS,
+                     SCENARIO_COLUMNS, TABLES, TIMESERIES_KEYS)
 
 # records that are not timeseries columns
 _NOT_SIGNALS = {"alarms", "relief_open", "failed"}
@@ -48,6 +49,59 @@ def manifest_common(dt_s: float, scenarios) -> dict:
     package versions and git revision, the plant step, and the scenarios' seeds and count."""
     return {"complete": True, "versions": package_versions(), "git_revision": git_revision(), "dt_s": dt_s,
             "seeds": {s.name: s.seed for s in scenarios}, "scenarios": len(scenarios)}
+
+
+def empty_frame(columns, dtype="float64") -> pd.DataFrame:
+    """A table with these columns and no rows, each column of its type (`schema.COLUMN_TYPES`;
+    `dtype`, the run's, for the signals), so that its Parquet file has typed columns, not nulls."""
+    return pd.DataFrame({c: pd.Series([], dtype=COLUMN_TYPES.get(c, dtype)) for c in columns})
+
+
+def code_legend(controller) -> dict:
+    """{code column: {code: name}} of the status codes a controller names
+    (`schema.NAMED_CODES`: `ecs_mode` by its `mode_names`, `fuel_mode` by its
+    `fuel_mode_names`); a code it declares no names for is left out."""
+    out = {}
+    for column, attr in NAMED_CODES.items():
+        names = getattr(controller, attr, None) or {}
+        if names:
+            out[column] = {int(k): str(v) for k, v in dict(names).items()}
+    return out
+
+
+def with_names(frame: pd.DataFrame, legend: dict) -> pd.DataFrame:
+    """`frame` with a `<code>_name` column right after each code column of `legend` that it
+    has ({code column: {code: name}}): a categorical (an Arrow dictionary column) whose
+    categories are the legend's names in code order, so every part of a dataset has the
+    same; a code the legend lacks is named by its number, a missing one (NaN) by none."""
+    cols = list(frame.columns)
+    for code, names in legend.items():
+        if code not in frame.columns or code + NAME_SUFFIX in frame.columns:
+            continue
+        v = np.asarray(frame[code])
+        finite = np.isfinite(v) if v.dtype.kind == "f" else np.ones(v.shape, bool)
+        ints = np.where(finite, v, 0).astype(np.int64)
+        label = {**names, **{int(k): str(int(k)) for k in np.unique(ints[finite]) if int(k) not in names}}
+        cats = list(dict.fromkeys([names[k] for k in sorted(names)] + [label[k] for k in sorted(label)]))
+        keys = np.array(sorted(label), np.int64)
+        index = np.array([cats.index(label[k]) for k in keys], np.int64)
+        where = index[np.searchsorted(keys, ints)] if len(v) else np.zeros(0, np.int64)
+        named = pd.Categorical.from_codes(np.where(finite, where, -1), categories=cats)   # no code: no name
+        frame = frame.assign(**{code + NAME_SUFFIX: named})
+        cols.insert(cols.index(code) + 1, code + NAME_SUFFIX)
+    return frame[cols]
+
+
+def final_names(timeseries: pd.DataFrame) -> dict:
+    """{scenario: {code column: name}}: the names of the integer-coded columns (`ecs_mode`,
+    `fuel_mode`: their `<code>_name` columns) at each scenario's last row, the modes it
+    ended in; {} per scenario where the controller names no codes."""
+    cols = [c for c in NAMED_CODES if c + NAME_SUFFIX in timeseries.columns]
+    if not len(timeseries):
+        return {}
+    last = timeseries.groupby("scenario", sort=False, observed=True).tail(1)
+    return {r[0]: {c: str(v) for c, v in zip(cols, r[1:])}
+            for r in last[["scenario", *(c + NAME_SUFFIX for c in cols)]].itertuples(index=False)}
 
 
 class _Tables:
@@ -97,7 +151,8 @@ class _Tables:
                 old.unlink()
             for k in range(0, max(len(names), 1), SCENARIOS_PER_FILE):
                 part = ts[ts.scenario.isin(names[k:k + SCENARIOS_PER_FILE])]
-                write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet")
+                write_parquet(part, out / "timeseries" / f"part-{k // SCENARIOS_PER_FILE:05d}.parquet",
+                              legend=self.legend())
         for name in TABLES:
             # the cycles table of a long run is written a group of scenarios at a time
             streamed = name == "cycles" and hasattr(self, "_cycles_parts") and name not in self._cache
@@ -127,9 +182,11 @@ class RecordSink:
     flags become event rows at their edges, carried across chunks. Rows after a scenario's
     duration or its failure are not kept."""
 
-    def __init__(self, names, duration_s, alarm_names=(), mode_names=None, out=None, part="part"):
+    def __init__(self, names, duration_s, alarm_names=(), mode_names=None, out=None, part="part", legend=None):
+        """`legend`: {code column: {code: name}} (`code_legend`): a name column beside each."""
         self.names, self.duration_s = tuple(names), np.asarray(duration_s, float)
         self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
+        self.legend = dict(legend or {})
         self.out = Path(out) if out is not None else None
         self.part = part
         self.frames, self.event_rows, self.parts = [], [], 0
@@ -153,11 +210,11 @@ class RecordSink:
                 names = column_names(k, None if v.ndim == 2 else v.shape[2])
                 cols.update({c: v if v.ndim == 2 else v[:, :, j] for j, c in enumerate(names)})
         rows = np.nonzero(keep)
-        frame = pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0] + offset, self.names), "t_s": t_s[rows[1]],
-                              **{k: v[rows] for k, v in cols.items()}})
+        frame = with_names(pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0] + offset, self.names),
+                                         "t_s": t_s[rows[1]], **{k: v[rows] for k, v in cols.items()}}), self.legend)
         if self.out is not None:
             write_parquet(frame.assign(scenario=frame.scenario.astype(str)),
-                           self.out / "timeseries" / f"{self.part}-{self.parts:05d}.parquet")
+                          self.out / "timeseries" / f"{self.part}-{self.parts:05d}.parquet", legend=self.legend)
         else:
             self.frames.append(frame)
         self.parts += 1
@@ -199,10 +256,13 @@ class RecordSink:
         if self.out is not None:
             return read_timeseries(self.out / "timeseries", self.names)
         if not self.frames:
-            return pd.DataFrame(columns=list(TIMESERIES_KEYS))
+            return empty_frame(TIMESERIES_KEYS)
         df = pd.concat(self.frames, ignore_index=True)
         df = df.sort_values(["scenario", "t_s"], kind="stable").reset_index(drop=True)
         df["scenario"] = df.scenario.astype(str)
+        for code in self.legend:        # parts that named codes the legend lacks: categories differ
+            if code + NAME_SUFFIX in df.columns and not isinstance(df[code + NAME_SUFFIX].dtype, pd.CategoricalDtype):
+                df[code + NAME_SUFFIX] = df[code + NAME_SUFFIX].astype("category")
         return df
 
 
@@ -224,6 +284,10 @@ class Results(_Tables):
     @property
     def names(self):
         return self.batch.names
+
+    def legend(self) -> dict:
+        """{code column: {code: name}} of the timeseries' integer-coded columns."""
+        return dict(self.sink.legend)
 
     def table(self, name: str) -> pd.DataFrame:
         """One table by name ("scenarios", "timeseries", "cycles", "events", "crank"), a copy."""
@@ -255,12 +319,12 @@ class Results(_Tables):
     def _cycle_frame(self, scenarios):
         cols = list(CYCLE_KEYS) + [f"{k}_{j + 1}" for k in CYCLE_VALUES
                                                for j in range(self.spec.n_cyl)]
-        frames = [] if len(scenarios) else [pd.DataFrame(columns=cols)]
+        frames = [] if len(scenarios) else [empty_frame(cols, self.run.get("dtype", "float64"))]
         for b in scenarios:
             name = self.names[b]
-            ns, v = self.cycle_rows[b]
-            v = v.astype(np.float64)
-            t = v[:, :, -1].max(axis=1) if len(ns) else np.zeros(0)    # when the last cylinder completed it
+            ns, v = self.cycle_rows[b]       # the run's dtype, as the timeseries' signals
+            # when the last cylinder completed it (a time: float64, as the timeseries' t_s)
+            t = v[:, :, -1].max(axis=1).astype(np.float64) if len(ns) else np.zeros(0)
             keep = t <= self._end(b) + 1e-9
             data = {"scenario": name, "cycle": ns[keep], "t_s": t[keep]}
             for i, k in enumerate(CYCLE_VALUES):
@@ -310,7 +374,7 @@ class Results(_Tables):
                 frames.append(pd.DataFrame({"scenario": name, "window": k, "step": steps[keep],
                                             "t_s": steps[keep] * self.dt_s, **{c: v[b, keep] for c, v in cols.items()}}))
         if not frames:
-            return pd.DataFrame(columns=list(CRANK_KEYS))
+            return empty_frame(CRANK_KEYS)
         return pd.concat(frames, ignore_index=True)
 
     def manifest(self) -> dict:
@@ -359,6 +423,10 @@ class StoredResults(_Tables):
 
     def manifest(self) -> dict:
         return dict(self._manifest)
+
+    def legend(self) -> dict:
+        """{code column: {code: name}} of the timeseries' integer-coded columns, as stored."""
+        return read_legend(self.path / "timeseries")
 
     def table(self, name: str) -> pd.DataFrame:
         """One table by name ("scenarios", "timeseries", "cycles", "events", "crank"), read."""

@@ -29,7 +29,7 @@ from ..ecs.protocol import check_protocol
 from ..limits import max_revolutions
 from ..plant.health import diagnose
 from .records import resolved_frame
-from .results import Failure, RecordSink, Results
+from .results import Failure, RecordSink, Results, code_legend
 from .scenario import BatchShape, make_batch
 from ..spec import EngineSpec
 from ..jaxmode import entry
@@ -64,7 +64,8 @@ def simulate(engine, scenarios, *, controller=None, timing: Timing | None = None
     controller = controller or ReferenceECS(spec, params, timing.ecs_period_s)
     check_protocol(controller)
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
-                      getattr(controller, "mode_names", {}), out=recording.out, part=recording.out_part)
+                      getattr(controller, "mode_names", {}), out=recording.out, part=recording.out_part,
+                      legend=code_legend(controller))
     cycles, failures, crank = [], {}, []
     bar = _progress(recording.progress, run.n_total * -(-len(batch.names) // run.max_batch))
     t_start = time.perf_counter()

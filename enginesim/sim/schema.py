@@ -24,6 +24,21 @@ TIMESERIES_KEYS = ("scenario", "t_s")
 EMPTY_COLUMNS = {"scenarios": (*SCENARIO_COLUMNS, *CAMPAIGN_SCENARIO_COLUMNS), "cycles": CYCLE_KEYS,
                  "events": EVENT_COLUMNS, "crank": CRANK_KEYS}
 
+# the types of the fixed columns (what an empty table is written with: a table with no rows
+# keeps its columns and their types); string columns are strings, the signals the run's dtype
+COLUMN_TYPES = {"scenario": "str", "duration_s": "float64", "crank_deg": "float64", "speed_rpm": "float64",
+                "seed": "int64", "n_faults": "int64", "tags": "str", "status": "str", "failed_t_s": "float64",
+                "failed_stage": "str", "failed_detail": "str", "engine": "str", "engine_hash": "str",
+                "scenario_hash": "str", "faults": "str", "batch": "str", "batch_size": "int64", "wall_s": "float64",
+                "cycle": "int64", "t_s": "float64", "source": "str", "code": "str", "state": "str", "detail": "str",
+                "window": "int64", "step": "int64"}
+
+# the controller's status entries recorded as integer codes (timeseries columns), each with
+# the controller attribute that names its codes ({code: name}): a `<code>_name` column beside
+# it carries the names (an Arrow dictionary) and the Parquet schema metadata the legend
+NAMED_CODES = {"ecs_mode": "mode_names", "fuel_mode": "fuel_mode_names"}
+NAME_SUFFIX = "_name"
+
 # the fuel rails, in the order of the relief-valve flags (`relief_valve_<rail>_rail` events)
 RAILS = ("main", "pilot")
 # how `simulate` runs the controller (docs/design.md, "The ECS under test, and the two modes")

@@ -396,7 +396,9 @@ class _Signals:
     def __init__(self, timeseries: pd.DataFrame, cycles: pd.DataFrame):
         self.ts, self.cy = _Grouped(timeseries), _Grouped(cycles)
         self.spreads = _spread_columns(cycles)
-        self.ts_names = [c for c in timeseries.columns if c not in _KEY_COLUMNS]
+        # the codes' name columns (`ecs_mode_name`, categorical) are labels, not signals
+        self.ts_names = [c for c in timeseries.columns
+                         if c not in _KEY_COLUMNS and not isinstance(timeseries[c].dtype, pd.CategoricalDtype)]
         self.cy_names = [c for c in cycles.columns if c not in _KEY_COLUMNS]
         self.known = set(self.ts_names) | set(self.cy_names) | set(self.spreads)
         self._resolved = {}

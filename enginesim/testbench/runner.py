@@ -41,7 +41,7 @@ from ..ecs.protocol import ControllerCrash, is_fusable
 from .requirements import FAILING, judge, shown_verdicts
 from ..sim.resultfiles import (RunError, existing_parent, git_revision, read_json, read_parquet, write_atomic,
                                write_parquet)
-from ..sim.results import Failure, manifest_common, scenario_row
+from ..sim.results import Failure, empty_frame, manifest_common, scenario_row
 from ..sim.scenario import BatchShape
 from ..sim.schema import EMPTY_COLUMNS, TABLES
 from ..jaxmode import entry
@@ -588,7 +588,7 @@ def _error_batch(out: Path, key, group, spec, detail: str, retry: bool = False) 
 def _concat(frames, order, columns=(), column="scenario"):
     frames = [f for f in frames if len(f)]
     if not frames:
-        return pd.DataFrame(columns=list(columns))
+        return empty_frame(columns)
     df = pd.concat(frames, ignore_index=True)
     rank = {n: i for i, n in enumerate(order)}
     return (df.assign(_o=df[column].map(rank)).sort_values(["_o"] + (["t_s"] if "t_s" in df else []), kind="stable")

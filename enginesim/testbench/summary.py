@@ -14,7 +14,9 @@ import pandas as pd
 
 from ..ecs.controllers import differences, same_controller
 from .requirements import FAILING
-from ..sim.resultfiles import read_json, read_parquet
+from ..sim.resultfiles import dataset_columns, read_json, read_parquet, read_timeseries
+from ..sim.results import final_names
+from ..sim.schema import NAME_SUFFIX, NAMED_CODES
 from .runner import RunError, counts, worst
 
 
@@ -73,6 +75,10 @@ def show(path, n_worst: int = 10) -> str:
               table(pd.DataFrame({"scenario": w.scenario, "requirement": w.requirement, "verdict": w.verdict,
                                   "margin": [_num(x, u) for x, u in zip(w.margin, w.unit)],
                                   "t_s": [_num(x) for x in w.t_s]}))]
+    ends = _ends(path, list(sc.scenario))
+    if ends:
+        lines += ["", "ended in: " + "; ".join(f"{code} " + ", ".join(f"{n} {k}" for n, k in tally.items())
+                                              for code, tally in _tally(ends).items())]
     bad = sc[sc.status != "ok"]
     if len(bad):
         lines += ["", "failed scenarios:",
@@ -84,6 +90,26 @@ def show(path, n_worst: int = 10) -> str:
         lines += ["", f"violations ({len(fails)}):"] + [f"  {r.scenario} / {r.requirement}: {r.message}"
                                                        for r in fails.head(50).itertuples()]
     return "\n".join(lines)
+
+
+def _ends(path, names) -> dict:
+    """{scenario: {code column: name}} of the modes each scenario ended in (the timeseries'
+    name columns, read alone); {} where the controller names no codes."""
+    ts_dir = Path(path) / "timeseries"
+    cols = [c for c in dataset_columns(ts_dir) if c.endswith(NAME_SUFFIX) and c[:-len(NAME_SUFFIX)] in NAMED_CODES]
+    if not cols:
+        return {}
+    return final_names(read_timeseries(ts_dir, names, columns=cols))
+
+
+def _tally(ends: dict) -> dict:
+    """{code column: {name: how many scenarios ended in it}}, most first."""
+    out = {}
+    for named in ends.values():
+        for code, name in named.items():
+            out.setdefault(code, {}).setdefault(name, 0)
+            out[code][name] += 1
+    return {code: dict(sorted(t.items(), key=lambda kv: -kv[1])) for code, t in out.items()}
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
-"""The results directory as docs/results-format.md describes it: every table's
+"""The results directory as docs/results-format.md and the README describe it: every table's
 columns and units as documented (both ways, `<name>_<i>` per cylinder), every file and JSON
 key described, the signals in the run's dtype, typed columns in a table without rows, the
-ECS and fuel mode codes with their names beside them and their legend in the schema.
+ECS and fuel mode codes with their names beside them and their legend in the schema, and
+the README's reading examples (pandas, duckdb, polars) run against a results directory.
 One campaign run (tests/sweep_results.py's tiny sweep, shared with the plot and report
 tests) and the golden directory's crank window; nothing else is simulated."""
 import glob
@@ -176,3 +177,28 @@ def test_a_controller_without_named_codes_gets_no_name_column():
     assert list(with_names(frame.drop(columns="ecs_mode"), legend).columns) == ["scenario", "t_s"]
     named = with_names(frame.assign(ecs_mode=np.int32([3, 9])), legend)
     assert list(named.ecs_mode_name.astype(str)) == ["running", "9"]     # a code the legend lacks
+
+
+def readme_reading_block() -> str:
+    """The README's code block under "## Reading results"."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Reading results", 1)[1].split("\n## ", 1)[0]
+    return re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
+
+
+def test_the_readme_reading_examples_run_against_a_results_directory(tiny, tmp_path, monkeypatch):
+    code = readme_reading_block()
+    for lib in ("pandas", "duckdb", "polars"):
+        assert lib in code
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "smoke").symlink_to(tiny)
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    exec(compile(code, "README.md", "exec"), ns)
+    assert len(ns["ts"]) == len(pd.read_parquet(tiny / "timeseries")) and "ecs_mode_name" in ns["ts"]
+    verdicts = pd.read_parquet(tiny / "verdicts.parquet")
+    assert len(ns["worst"]) == verdicts.requirement.nunique()
+    got = ns["worst"].set_index("requirement").iloc[:, 0].sort_index()
+    np.testing.assert_array_equal(got.to_numpy(), verdicts.groupby("requirement").margin.min().sort_index().to_numpy())
+    cycles = pd.read_parquet(tiny / "cycles.parquet")
+    assert ns["cy"].height == len(cycles[cycles.cycle > 2]) > 0

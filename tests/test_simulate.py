@@ -36,13 +36,16 @@ def fused():
 
 
 def signal_columns(ts):
-    return [c for c in ts.columns if c not in ("scenario", "t_s")]
+    """The numeric signals: not the keys, nor the codes' name columns (`ecs_mode_name`)."""
+    return [c for c in ts.columns if c not in ("scenario", "t_s") and pd.api.types.is_numeric_dtype(ts[c])]
 
 
 def assert_same_within_round_off(x, y):
     """Traces within float32 round-off of each range, the same events, cycles within 0.1 %."""
     a, b = x.timeseries(), y.timeseries()
     assert list(a.columns) == list(b.columns) and len(a) == len(b)
+    names = [c for c in a.columns if c.endswith("_name")]
+    assert names and a[names].equals(b[names])
     for col in signal_columns(a):
         scale = max(float(np.ptp(a[col])), 1.0)
         assert np.max(np.abs(a[col].values - b[col].values)) <= 2e-3 * scale, col
@@ -94,6 +97,7 @@ class NaNInjector:
     def __init__(self, inner, row, t_s):
         self.inner, self.row, self.t_s = inner, row, t_s
         self.alarm_names, self.mode_names = inner.alarm_names, inner.mode_names
+        self.fuel_mode_names = inner.fuel_mode_names
 
     def __hash__(self):
         return hash((self.inner, self.row, self.t_s))

@@ -29,7 +29,7 @@ from ..ecs.protocol import check_protocol
 from ..limits import max_revolutions
 from ..plant.health import diagnose
 from .records import resolved_frame
-from .results import Failure, RecordSink, Results
+from .results import Failure, RecordSink, Results, code_legend
 from .scenario import BatchShape, make_batch
 from ..spec import EngineSpec
 from ..jaxmode import entry
@@ -64,7 +64,8 @@ def simulate(engine, scenarios, *, controller=None, timing: Timing | None = None
     controller = controller or ReferenceECS(spec, params, timing.ecs_period_s)
     check_protocol(controller)
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
-                      getattr(controller, "mode_names", {}), out=recording.out, part=recording.out_part)
+                      getattr(controller, "mode_names", {}), out=recording.out, part=recording.out_part,
+                      legend=code_legend(controller))
     cycles, failures, crank = [], {}, []
     bar = _progress(recording.progress, run.n_total * -(-len(batch.names) // run.max_batch))
     t_start = time.perf_counter()
@@ -151,11 +152,15 @@ def _failures(params, batch, state, hl, n_real, n_ecs, reason) -> dict:
 
 
 def _progress(progress, total):
+    """progress: True (a bar over the records, reading "compiling" until the first chunk is
+    in), a callable given the fraction done, or None."""
     if progress is True:
         from tqdm.auto import tqdm
-        bar = tqdm(total=total, unit="rec", leave=False)
+        bar = tqdm(total=total, unit="rec", leave=False, postfix="compiling")
 
         def update(n, _last=[0]):
+            if bar.postfix:
+                bar.set_postfix_str("", refresh=False)
             bar.update(n - _last[0])
             _last[0] = n
             if n >= total:

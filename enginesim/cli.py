@@ -215,6 +215,13 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from .analysis.export import export
+    for path in export(args.dir, args.format, args.out, scenarios=args.scenario):
+        print(path)
+    return 0
+
+
 def _controller_options(p):
     p.add_argument("--controller", metavar="ENTRY",
                    help="the ECS under test: package.module:factory, or a path to an FMI co-simulation .fmu "
@@ -316,6 +323,16 @@ def main(argv=None) -> int:
     rp.add_argument("dir")
     rp.add_argument("--out", help="HTML file (default DIR/report.html)")
     rp.set_defaults(fn=_cmd_report)
+    from .analysis.export import FORMATS as EXPORT_FORMATS
+    ex = sub.add_parser("export", help="write each scenario as an MDF4 file (MDF viewers) or as CSV files")
+    ex.add_argument("dir", help="results directory")
+    ex.add_argument("--format", choices=EXPORT_FORMATS, default="mdf4",
+                    help="mdf4: one .mf4 per scenario (needs asammdf); csv: one CSV per table and scenario "
+                         "(default mdf4)")
+    ex.add_argument("--scenario", action="append", metavar="PATTERN",
+                    help="scenarios to export (fnmatch; repeatable; default all)")
+    ex.add_argument("--out", help="output directory (default DIR/export)")
+    ex.set_defaults(fn=_cmd_export)
     args = p.parse_args(argv)
     from .execution.devices import enable_compilation_cache
     enable_compilation_cache()

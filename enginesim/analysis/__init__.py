@@ -64,23 +64,30 @@ class Tables:
     def scenario_names(self, patterns=None) -> list[str]:
         """Scenarios matching any of the fnmatch patterns (all when None), in run order;
         AnalysisError naming a pattern that matches none."""
-        if patterns is None:
-            return self.names
-        if isinstance(patterns, str):
-            patterns = [patterns]
-        out = []
-        for p in patterns:
-            hit = [n for n in self.names if fnmatchcase(n, p)]
-            if not hit:
-                raise AnalysisError(f"scenario: no scenario matches {p!r} (known: {_some(self.names)})")
-            out += hit
-        return list(dict.fromkeys(n for n in self.names if n in set(out)))
+        return match_scenarios(self.names, patterns)
 
     def signals(self) -> list[str]:
         """Every signal `series` knows: timeseries columns, cycle columns, derived ones."""
         ts = [c for c in self.timeseries.columns if c not in _KEYS]
         cy = [c for c in self.cycles.columns if c not in _KEYS]
         return ts + cy + [d for d in DERIVED if _derived_sources(self.cycles, d)]
+
+
+def match_scenarios(names, patterns=None) -> list[str]:
+    """The names matching any of the fnmatch patterns (all when None), in the order of
+    `names`; AnalysisError naming a pattern that matches none."""
+    names = list(names)
+    if patterns is None:
+        return names
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    out = set()
+    for p in patterns:
+        hit = [n for n in names if fnmatchcase(n, p)]
+        if not hit:
+            raise AnalysisError(f"scenario: no scenario matches {p!r} (known: {_some(names)})")
+        out.update(hit)
+    return [n for n in names if n in out]
 
 
 def _some(names, n=8) -> str:

@@ -60,6 +60,21 @@ def read_parquet(path, **kw) -> pd.DataFrame:
         raise RunError(f"{path}: corrupt or unreadable Parquet ({_first_line(e)})") from None
 
 
+def read_units(path) -> dict[str, str]:
+    """Each column's unit as its Parquet field metadata (`unit`) gives it, for a results
+    directory's Parquet file or dataset (a directory); columns without one are left out.
+    A RunError naming the file where it is missing or unreadable."""
+    import pyarrow.dataset as ds
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"{path}: missing")
+    try:
+        schema = ds.dataset(path, format="parquet").schema if path.is_dir() else pq.read_schema(path)
+    except (OSError, pa.ArrowException, ValueError) as e:
+        raise RunError(f"{path}: corrupt or unreadable Parquet ({_first_line(e)})") from None
+    return {f.name: f.metadata[b"unit"].decode() for f in schema if f.metadata and b"unit" in f.metadata}
+
+
 def _first_line(e) -> str:
     text = str(e).strip()
     return (text.splitlines()[0][:160] if text else type(e).__name__)

@@ -30,14 +30,14 @@ def notebooks(paths=()) -> list[Path]:
 
 def execute(path, env=None, timeout: int = 1800):
     """Run the notebook at `path` in a fresh python3 kernel whose environment is ours plus
-    `env`; returns the executed notebook (raises nbclient's CellExecutionError with the
-    failing cell's traceback)."""
+    `env` (a value of None removes that variable); returns the executed notebook (raises
+    nbclient's CellExecutionError with the failing cell's traceback)."""
     from nbclient import NotebookClient
     path = Path(path)
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(nb, timeout=timeout, kernel_name="python3",
                             resources={"metadata": {"path": str(path.parent)}})
-    client.execute(env={**os.environ, **(env or {})})
+    client.execute(env={k: v for k, v in {**os.environ, **(env or {})}.items() if v is not None})
     return nb
 
 

@@ -1,12 +1,12 @@
 """Small judged results directories shared by the plot, report and notebook tests, made
 once per test session (whichever module asks first): the tiny sweep campaign
-(tests/data/sweeps_tiny.toml: 3 starts, CCM 1/2 off at 60 and 90 rpm, two of them failing
+(campaigns/sweeps_tiny.toml: 3 starts, CCM 1/2 off at 60 and 90 rpm, two of them failing
 the rail floor), and one short warm run with a crank-angle window (p(phi), p-V)."""
 from pathlib import Path
 
 import enginesim as es
 
-DATA = Path(__file__).parent / "data"
+CAMPAIGNS = Path(__file__).parent.parent / "campaigns"
 _MADE = {}
 
 
@@ -14,7 +14,7 @@ def tiny_results(tmp_path_factory) -> Path:
     if "tiny" not in _MADE:
         from enginesim.runner import run_campaign
         out = tmp_path_factory.mktemp("sweeps") / "tiny"
-        run_campaign(DATA / "sweeps_tiny.toml", out)
+        run_campaign(CAMPAIGNS / "sweeps_tiny.toml", out)
         _MADE["tiny"] = out
     return _MADE["tiny"]
 

@@ -1,13 +1,13 @@
 """The HTML report and the `plot`/`report` commands on the tiny sweep campaign (two of its
 scenarios fail the rail floor): every failed scenario is in the page, the page is valid
-HTML5 with nothing fetched from outside, and headless Chromium (if installed) renders it."""
+HTML5 with nothing fetched from outside, and headless Chromium renders it (tests/browser.py;
+skipped only where no Chromium is installed)."""
 import base64
 import re
-import shutil
-import subprocess
 
 import html5lib
 import pytest
+from browser import ink, requires_chromium, visit
 from sweep_results import tiny_results
 
 from enginesim.analysis import report
@@ -49,24 +49,36 @@ def test_report_is_valid_self_contained_html(page):
     assert "http://" not in text and "https://" not in text
 
 
-def _chromium():
-    for name in ("chromium", "chromium-headless-shell", "chromium-browser", "google-chrome"):
-        if shutil.which(name):
-            return shutil.which(name)
-    return None
+@requires_chromium
+def test_report_in_headless_chromium(page):
+    """Loads with no console error or exception, fetches nothing beyond the file and its data:
+    URLs, every image decodes, the failed scenarios' sections and the tables are there, and
+    the screenshot is not blank."""
+    v = visit(page)
+    assert not v.console_errors and not v.page_errors, v.console_errors + v.page_errors
+    assert not v.blocked
+    text = page.read_text()
+    assert len(v.image_widths) == text.count("<img") >= 3 and min(v.image_widths) > 0, v.image_widths
+    assert v.h3_ids == FAILED
+    # summary, requirements, one per failed scenario, worst margins, events
+    assert v.tables == text.count("<table") >= 4 + len(FAILED)
+    assert ink(v.screenshot) > 0.02
 
 
-@pytest.mark.skipif(_chromium() is None, reason="no Chromium installed (apt-get install chromium-headless-shell)")
-def test_report_opens_in_headless_chromium(page, tmp_path):
-    r = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr",
-                        "--v=0", f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
-    dom = r.stdout
-    for name in FAILED:
-        assert f'id="{name}"' in dom
-    assert dom.count("<img") == page.read_text().count("<img")
-    assert not re.search(r"CONSOLE.*(Uncaught|Error)", r.stderr), r.stderr[-2000:]
+@requires_chromium
+def test_the_browser_check_sees_what_it_looks_for(tmp_path):
+    """The checks above can fail: an outside fetch is blocked and recorded, a console error,
+    an exception and an undecodable image are seen, and a page with nothing shown is blank."""
+    bad = tmp_path / "bad.html"
+    bad.write_text('<!DOCTYPE html><html><body style="background:#fff">'
+                   '<img style="display:none" src="http://203.0.113.1/x.png">'
+                   '<img style="display:none" src="data:image/png;base64,AAAA">'
+                   '<script>console.error("boom"); throw new Error("uncaught");</script></body></html>')
+    v = visit(bad)
+    assert v.blocked == ["http://203.0.113.1/x.png"]
+    assert "boom" in v.console_errors and any("uncaught" in e for e in v.page_errors)
+    assert v.image_widths == [0, 0] and v.h3_ids == [] and v.tables == 0
+    assert ink(v.screenshot) == 0.0
 
 
 def test_plot_command_writes_pngs(tiny, tmp_path, capsys):

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import xmlschema
+from browser import ink, requires_chromium, visit
 
 from enginesim.campaign import CampaignError, parse_campaign
 from enginesim.runner import RunError, counts, exit_code, judge_dir, merge, run_campaign
@@ -271,14 +272,36 @@ def test_parquet_files_carry_units_in_their_schema(full):
     assert json.loads(v.metadata[b"enginesim"])["table"] == "verdicts"
 
 
-def test_smoke_campaign_passes_from_the_command_line(tmp_path):
-    """The README's first run: exit 0, every requirement judged, JUnit valid."""
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """The README's first run, from the command line: (its results directory, the process)."""
     root = Path(__file__).parent.parent
-    out = tmp_path / "smoke"
+    out = tmp_path_factory.mktemp("smoke") / "smoke"
     r = subprocess.run([sys.executable, "-m", "enginesim.cli", "run", str(root / "campaigns" / "smoke.toml"),
                         "--out", str(out), "--quiet"], capture_output=True, text=True)
+    return out, r
+
+
+def test_smoke_campaign_passes_from_the_command_line(smoke):
+    """The README's first run: exit 0, every requirement judged, JUnit valid."""
+    out, r = smoke
     assert r.returncode == 0, r.stdout + r.stderr
     assert "speed_recovers" in r.stdout and "exit 0" in r.stdout
     v = pd.read_parquet(out / "verdicts.parquet")
     assert len(v) == 16 and set(v.verdict) == {"pass"}
     xmlschema.XMLSchema(Path(__file__).parent / "data" / "junit.xsd").validate(out / "junit.xml")
+
+
+@requires_chromium
+def test_smoke_report_in_headless_chromium(smoke, tmp_path):
+    """`enginesim report` of the smoke run, opened in headless Chromium (tests/browser.py):
+    no console error, nothing fetched, every image decodes, and its screenshot is not blank."""
+    from enginesim.cli import main
+    out, r = smoke
+    assert r.returncode == 0, r.stdout + r.stderr
+    page = tmp_path / "report.html"
+    assert main(["report", str(out), "--out", str(page)]) == 0
+    v = visit(page)
+    assert not v.console_errors and not v.page_errors and not v.blocked, (v.console_errors, v.page_errors, v.blocked)
+    assert v.image_widths and min(v.image_widths) > 0 and v.tables >= 3
+    assert ink(v.screenshot) > 0.02

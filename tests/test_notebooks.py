@@ -1,8 +1,8 @@
 """Every notebook in notebooks/ runs top to bottom (nbclient, a fresh kernel) at its test
 size, from a fresh clone, and is committed without outputs. A new notebook is picked up by
 the glob. "A fresh clone": a copy of notebooks/ and campaigns/ with no results/ beside them,
-ENGINESIM_NB_SMALL=1 and neither ENGINESIM_RESULTS nor ENGINESIM_NB_OUT set (the environment
-documented in notebooks/README.md), so the sweep notebook runs its bundled campaign and every
+ENGINESIM_NB_SMALL=1 (unset for the paper notebook, which runs at full size) and neither
+ENGINESIM_RESULTS nor ENGINESIM_NB_OUT set (the environment documented in notebooks/README.md), so the sweep notebook runs its bundled campaign and every
 notebook writes into the copy's results/. What the notebooks import is installed by the
 README's notebook install (`.[notebooks]`) and by `.[test]`, which CI executes them with."""
 import ast
@@ -23,6 +23,9 @@ _spec = importlib.util.spec_from_file_location("notebook_runner", HERE / "run.py
 runner = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(runner)
 FRESH = {"ENGINESIM_NB_SMALL": "1", "ENGINESIM_RESULTS": None, "ENGINESIM_NB_OUT": None}
+# run at full size here (ENGINESIM_NB_SMALL unset): compiling dominates, so it takes no longer
+# than its small size (about a minute either way on 2 busy cores)
+FULL_SIZE = {"paper_validation"}
 
 
 def fresh_clone(tmp_path) -> Path:
@@ -55,9 +58,15 @@ def test_notebook_is_committed_without_outputs(path):
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_executes_from_a_fresh_clone(path, tmp_path):
     root = fresh_clone(tmp_path)
-    nb = runner.execute(root / "notebooks" / path.name, env=FRESH, timeout=600)
+    full = path.stem in FULL_SIZE
+    nb = runner.execute(root / "notebooks" / path.name, env={**FRESH, "ENGINESIM_NB_SMALL": None if full else "1"},
+                        timeout=600)
     errors = [o for c in code(nb) for o in c.outputs if o.output_type == "error"]
     assert not errors, errors[0].get("evalue")
+    said = "".join(o.text for c in code(nb) for o in c.outputs if o.output_type == "stream" and o.name == "stdout")
+    if full:
+        # the paper's validation tests, at the campaign file's own times, pass their requirements
+        assert f"exit code 0; results in {root / 'results' / 'paper_validation'}" in said, said
     images = [o for c in code(nb) for o in c.outputs if "image/png" in o.get("data", {})]
     assert images, f"{path.name} shows no figure"
     if path.stem == "sweep_analysis":

@@ -28,6 +28,7 @@ requires_chromium = pytest.mark.skipif(
 
 @dataclass
 class Visit:
+    """What a page did in the browser (see the module's docstring)."""
     console_errors: list = field(default_factory=list)
     page_errors: list = field(default_factory=list)
     blocked: list = field(default_factory=list)          # URLs the page asked for beyond file: and data:
@@ -38,6 +39,8 @@ class Visit:
 
 
 def visit(path: Path, width: int = 1200, height: int = 900) -> Visit:
+    """Open the local file `path` in a fresh headless Chromium with a `width` x `height`
+    viewport, offline, and record what it did once loaded; the screenshot is the viewport."""
     from playwright.sync_api import sync_playwright
     v = Visit()
     with sync_playwright() as p:

@@ -1,4 +1,4 @@
-"""Small judged results directories shared by the plot, report and notebook tests, made
+"""Small judged results directories shared by the plot and report tests, made
 once per test session (whichever module asks first): the tiny sweep campaign
 (campaigns/sweeps_tiny.toml: 3 starts, CCM 1/2 off at 60 and 90 rpm, two of them failing
 the rail floor), and one short warm run with a crank-angle window (p(phi), p-V)."""

@@ -3,6 +3,7 @@ the last cycles, at a steady speed and after a CCM cut-out (the governor-on-meas
 item of the part-load and air-path issue).
 
     python benchmarks/governor_ripple.py [--engine x62df] [--speed 61] [--ccm 2] [--seconds 30]
+        [--window DEG]
 
 Two scenarios under the reference ECS: steady at `--speed` rpm, and the same with CCM
 `--ccm` dropped out from a third of the run on (its cylinders cut out). Over the last
@@ -26,6 +27,8 @@ def main():
     ap.add_argument("--ccm", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--average", type=float, default=8.0)
+    ap.add_argument("--window", type=float, default=None,
+                    help="the reference ECS's speed_window_deg (default its own default)")
     a = ap.parse_args()
     spec = es.load_engine(a.engine)
     base = dict(duration_s=a.seconds, initial=es.Initial(speed_rpm=a.speed),
@@ -33,7 +36,12 @@ def main():
     scs = [es.Scenario(name=f"steady_{a.speed:g}", **base),
            es.Scenario(name=f"ccm{a.ccm}_cut_{a.speed:g}", **base,
                        faults=[es.faults.CCMDropout(ccm=a.ccm, t_on_s=a.seconds / 3)])]
-    res = es.simulate(spec, scs, record_hz=10.0)
+    controller = None
+    if a.window is not None:
+        from enginesim import plant
+        from enginesim.ecs import ReferenceECS
+        controller = ReferenceECS(spec, plant.make_params(spec), 0.01, speed_window_deg=a.window)
+    res = es.simulate(spec, scs, record_hz=10.0, controller=controller)
     cyc, ts = res.cycles(), res.timeseries()
     for sc in scs:
         c = cyc[(cyc.scenario == sc.name) & (cyc.t_s > a.seconds - a.average)]

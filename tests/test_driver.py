@@ -135,6 +135,29 @@ def test_ccm2_dropout_speed_and_fuel_command(ccm2):
     assert after.speed_rpm.mean() == pytest.approx(60.0, abs=1.0)
 
 
+def test_a_revolution_window_fuels_the_firing_cylinders_alike_after_a_cut_out():
+    """speed_window_deg = 360: the governor acts on the mean speed over a revolution. After
+    CCM 2's cut-out the speed dips once per revolution, which the fuel must not follow:
+    each of the five firing cylinders gets the same fuel per cycle within 2 % and the same
+    IMEP within 0.3 bar (the default firing interval's window gives 47 % and 4.2 bar, the
+    instantaneous speed 48 % and 4.1 bar: docs/controllers.md), as before it."""
+    from enginesim import plant
+    from enginesim.ecs import ReferenceECS
+    spec = es.load_engine("x62df")
+    sc = es.Scenario(name="cut", duration_s=24.0, initial=es.Initial(speed_rpm=61.0),
+                     commands=[es.Command(t_s=0.0, speed_setpoint_rpm=61.0)],
+                     faults=[es.faults.CCMDropout(ccm=2, t_on_s=10.0)])
+    ecs = ReferenceECS(spec, plant.make_params(spec), 0.01, speed_window_deg=360.0)
+    c = es.simulate(spec, [sc], controller=ecs, record_hz=10.0).cycles()
+    for (a, b), tol_fuel, firing in (((5.0, 10.0), 0.02, range(1, 7)), ((16.0, 24.0), 0.02, (1, 3, 4, 5, 6))):
+        w = c[(c.t_s > a) & (c.t_s <= b)]
+        fuel = np.array([w[f"fuel_g_{i}"].mean() for i in firing])
+        imep = np.array([w[f"imep_bar_{i}"].mean() for i in firing])
+        assert np.ptp(fuel) < tol_fuel * fuel.mean(), (a, fuel)
+        assert np.ptp(imep) < 0.3, (a, imep)
+    assert c[c.t_s > 16.0].fuel_g_2.max() == 0.0                              # the cut-out cylinder
+
+
 def test_cylinder_balancing_cuts_the_pmax_spread():
     """Paper fig. 12: 50 % load at 61 rpm (propeller curve x2), cylinders unbalanced by manual
     start-of-injection offsets; balancing cuts the pmax spread by at least 70 % within 60 s."""

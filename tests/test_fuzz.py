@@ -99,7 +99,8 @@ def test_fuzz_table_is_checked():
 def test_ecs_table_is_checked():
     base = '[campaign]\nname = "c"\nengine = "x62df"\n[[scenario]]\nname = "a"\nduration_s = 1.0\n'
     assert parse_campaign(base + "[ecs]\ndetect_s = 0.8\n").ecs.detect_s == 0.8
-    for bad, key in (("detect_s = -1.0", "detect_s"), ("nonsense = 1", "nonsense"), ("detect_s = nan", "detect_s")):
+    for bad, key in (("detect_s = -1.0", "detect_s"), ("nonsense = 1", "nonsense"), ("detect_s = nan", "detect_s"),
+                     ("speed_window_deg = 1000.0", "speed_window_deg")):
         with pytest.raises(ValueError, match=rf"\[ecs\]: {key}"):
             parse_campaign(base + f"[ecs]\n{bad}\n")
 

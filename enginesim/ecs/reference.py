@@ -21,12 +21,15 @@ Decisions (all settings are estimates for the class; `ECSSettings` can change th
   speed (their angle's rate over the period) agrees with governs; where neither does,
   their mean (the disagreement alarm is raised either way).
 - the governor and the torque limiter act on the speed an ECS measures: the mean over the
-  last firing interval (360 deg / cylinders) from the crank-angle pickups, a window that
-  slides with each ECS period, so the fuel does not follow the firing ripple. Where that
-  is not known (both crank-angle pickups failed within the interval, or the interval took
-  longer than at the air-cut speed, 22 % of rated: a start) or disagrees with the speed
-  pickups beyond the tolerance (a stuck crank-angle pickup), on the speed pickups' reading
-  of the period. Overspeed and the sequence use the pickups'.
+  last firing interval (360 deg / cylinders) from the crank-angle pickups, in a window
+  that slides with each ECS period, so the fuel does not follow the firing ripple;
+  `ECSSettings.speed_window_deg` widens it (360: a revolution, which also filters the
+  once-per-revolution dip after a cut-out, but lags too much for the low-speed start:
+  docs/controllers.md). Where that mean is not known (both crank-angle pickups failed
+  within the window, or it took longer than at the air-cut speed, 22 % of rated: a start)
+  or lies more than 10 % of rated speed from the speed pickups' reading (a stuck
+  crank-angle pickup halves it), the pickups' reading of the period. Overspeed and the
+  sequence use the pickups'.
 - a new start order after a failed start: the start order is withdrawn (start false or
   stop) and given again; a trip back to diesel likewise needs diesel, then gas, ordered.
 """
@@ -83,6 +86,8 @@ class ECSSettings:
     gas_trip_margin_bar: float = 1.0   # trip back to diesel with the supply this far below it
     pilot_min_frac: float = 0.5        # pilot rail usable above this x its nominal pressure
     max_gav_deg: float = 40.0          # longest gas valve window
+    speed_window_deg: float = 0.0      # the governor's speed: the mean over this much crank
+                                       # angle (0: one firing interval, 360 / cylinders)
 
 
 @pytree_dataclass
@@ -126,7 +131,8 @@ class ECSParams:
     crank_idx: jnp.ndarray           # (2,) the crank-angle pickups (a third speed opinion)
     crank_vote: jnp.ndarray          # 1.0: the engine has crank-angle pickups (a float: host
                                      # mode packs the parameters by dtype)
-    firing_deg: jnp.ndarray          # the firing interval, 360 / cylinders
+    window_deg: jnp.ndarray          # the governor speed's window (ECSSettings.speed_window_deg)
+    window_tol_rpm: jnp.ndarray      # ... used where within this of the speed pickups' reading
     rail_idx: jnp.ndarray            # (2,) rail pressure sensors
     speed_tol_rpm: jnp.ndarray
     rail_tol_bar: jnp.ndarray
@@ -169,10 +175,15 @@ class ECSState:
                                      # first (NaN: no valid pickup): `sensing.interval_speed`
 
 
-def interval_periods(spec: EngineSpec, period_s: float) -> int:
-    """ECS periods the firing-interval speed looks back over: one firing interval at the
-    start's air-cut speed, 22 % of rated (estimate), and one more."""
-    return int(math.ceil(360.0 / spec.n_cyl / (6.0 * 0.22 * spec.engine.rated_speed_rpm) / period_s)) + 1
+def window_deg(spec: EngineSpec, settings: ECSSettings) -> float:
+    """The crank angle the governor's speed is the mean over (ECSSettings.speed_window_deg)."""
+    return settings.speed_window_deg or 360.0 / spec.n_cyl
+
+
+def interval_periods(spec: EngineSpec, settings: ECSSettings, period_s: float) -> int:
+    """ECS periods the governor's speed looks back over: its window at the start's air-cut
+    speed, 22 % of rated (estimate), and one more."""
+    return int(math.ceil(window_deg(spec, settings) / (6.0 * 0.22 * spec.engine.rated_speed_rpm) / period_s)) + 1
 
 
 def _sensor_indices(spec: EngineSpec, signal: str, required: bool = True) -> np.ndarray | None:
@@ -232,8 +243,11 @@ class ReferenceECS:
             cylinder_ccm=jnp.asarray(np.asarray(spec.ccm.cylinder_ccm) - 1, jnp.int32),
             speed_idx=jnp.asarray(_sensor_indices(spec, "speed_rpm")),
             crank_idx=jnp.asarray(np.zeros(2, np.int32) if crank is None else crank),
-            crank_vote=f(crank is not None), firing_deg=f(360.0 / spec.n_cyl),
+            crank_vote=f(crank is not None), window_deg=f(window_deg(spec, st)),
             rail_idx=jnp.asarray(_sensor_indices(spec, "rail_p_bar")),
+            # estimate: above the firing ripple the pickups read after a cut-out (9 rpm peak
+            # to peak at 61 rpm), well below a stuck crank-angle pickup's halving of the speed
+            window_tol_rpm=f(0.1 * rated),
             speed_tol_rpm=f(st.speed_tol_frac * rated), rail_tol_bar=f(st.rail_tol_bar),
             disagree_s=f(st.disagree_s),
             gas=_gas_params(spec, st, f) if spec.dual_fuel else None,
@@ -272,7 +286,7 @@ class ReferenceECS:
                         gas_share=z, tripped=jnp.zeros((b, 2), bool), alarms=jnp.zeros((b, len(self.alarm_names)), bool), fuel_cmd=z,
                         speed_rpm=z, rail_set_bar=z + 600.0, crank_deg=jnp.zeros((b, 2), dt),
                         crank_ok=jnp.zeros((b, 2), bool),
-                        interval_ring=jnp.full((b, interval_periods(self.spec, self.period_s)), jnp.nan, dt))
+                        interval_ring=jnp.full((b, interval_periods(self.spec, self.settings, self.period_s)), jnp.nan, dt))
 
     def step(self, state: ECSState, sensors: dict, t_s):
         """One ECS period for the batch (traced in fused mode, one jitted call otherwise)."""
@@ -334,8 +348,8 @@ def _step(pp: PlantParams, ep: ECSParams, period, s: ECSState, x: dict):
     # disagrees with the pickups (a stuck crank-angle pickup), the pickups' of this period
     pickups_ok = crank_ok & (ep.crank_vote > 0.5)
     ring, interval_rpm, measured = interval_speed(s.interval_ring, jnp.where(pickups_ok, crank_rpm * 6.0 * period,
-                                                                              jnp.nan), period, ep.firing_deg)
-    measured = measured & (jnp.abs(interval_rpm - speed) <= ep.speed_tol_rpm)
+                                                                              jnp.nan), period, ep.window_deg)
+    measured = measured & (jnp.abs(interval_rpm - speed) <= ep.window_tol_rpm)
     gov_speed = jnp.where(measured, interval_rpm, speed)
     rail_bar, rail_ok, rail_spread = pick(values, valid, ep.rail_idx)
     speed_dis, speed_lost, t_speed = redundancy_alarms(valid, ep.speed_idx, speed_spread, ep.speed_tol_rpm,

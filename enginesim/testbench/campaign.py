@@ -375,6 +375,9 @@ def _ecs(table) -> ECSSettings:
         v = getattr(st, f.name)
         if v is not None and not (v >= 0 and (math.isfinite(v) or f.name.endswith("_s"))):
             raise ValueError(f"{f.name}: must be >= 0{' (inf: never)' if f.name.endswith('_s') else ''}, got {v}")
+    if st.speed_window_deg > 720.0:
+        raise ValueError(f"speed_window_deg: must be at most 720 (two revolutions; 0: a firing interval), "
+                         f"got {st.speed_window_deg}")
     return st
 
 

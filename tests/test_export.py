@@ -17,7 +17,9 @@ from enginesim.cli import main
 
 asammdf = pytest.importorskip("asammdf")
 
-KEYS = {"timeseries": ("scenario",), "cycles": ("scenario",), "crank": ("scenario", "window")}
+# not channels: the keys, and the mode name columns (the code channels' conversions carry the names)
+KEYS = {"timeseries": ("scenario", "ecs_mode_name", "fuel_mode_name"), "cycles": ("scenario",),
+        "crank": ("scenario", "window")}
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ parameters, start and dropout metrics) agree with the campaign that made them.""
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
-from sweep_results import DATA, crank_results, tiny_results
+from sweep_results import CAMPAIGNS, crank_results, tiny_results
 
 from enginesim import analysis, plots
 from enginesim.analysis import AnalysisError
@@ -177,9 +177,9 @@ def test_scenario_verdicts_and_worst(tiny):
     w = analysis.worst_scenarios(tiny, 3)
     assert sorted(w.scenario[:2]) == ["ccm1_60rpm", "ccm2_60rpm"] and len(w) == 3
     # the two failures ranked by their rail floor margin, by hand: the lowest rail pressure
-    # from 0.5 s less the 725 bar floor
+    # from 0.5 s less the 740 bar floor
     ts = tiny.timeseries
-    margin = [ts[(ts.scenario == n) & (ts.t_s >= 0.5)].rail_p_bar.min() - 725.0 for n in w.scenario[:2]]
+    margin = [ts[(ts.scenario == n) & (ts.t_s >= 0.5)].rail_p_bar.min() - 740.0 for n in w.scenario[:2]]
     assert list(w.margin[:2]) == pytest.approx(margin, abs=1e-3) and margin[0] <= margin[1] < 0
 
 
@@ -212,11 +212,11 @@ def test_bad_input_names_the_problem(tiny):
     with pytest.raises(AnalysisError, match="no crank-angle"):
         plots.p_phi(tiny)
     with pytest.raises(AnalysisError, match="not a results directory"):
-        analysis.tables(DATA)
+        analysis.tables(CAMPAIGNS)
 
 
 def test_scale_times_shortens_a_campaign():
-    text = (DATA.parent.parent / "campaigns" / "paper_validation.toml").read_text()
+    text = (CAMPAIGNS / "paper_validation.toml").read_text()
     c = parse_campaign(analysis.scale_times(text, 0.1), source="scaled")
     full = parse_campaign(text, source="full")
     assert c.settings.dt_s == full.settings.dt_s and c.settings.record_hz == full.settings.record_hz

@@ -20,11 +20,13 @@ import pandas as pd
 
 from . import AnalysisError, match_scenarios
 from ..sim.resultfiles import existing_parent, read_json, read_parquet, read_units, write_atomic
+from ..sim.schema import NAME_SUFFIX, NAMED_CODES
 
 FORMATS = ("mdf4", "csv")
-# the integer codes recorded in the timeseries, and the manifest's names for them
-# (`controller_names`): an MDF channel shows the name (a value-to-text conversion)
-CODE_NAMES = {"ecs_mode": "mode_names", "fuel_mode": "fuel_mode_names"}
+# the integer codes recorded in the timeseries (schema.NAMED_CODES) and the manifest's
+# names for them (`controller_names`): an MDF channel shows the name (a value-to-text
+# conversion), so their `<code>_name` columns are not channels of their own
+NAME_COLUMNS = {code + NAME_SUFFIX for code in NAMED_CODES}
 _SAFE = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*")
 
 
@@ -193,7 +195,7 @@ def header_comment(s: ScenarioTables) -> str:
 
 def write_mdf(s: ScenarioTables, path: Path) -> list[Path]:
     """One scenario as an MDF 4.10 file at `path`: `channel_groups` (master channel `t_s`,
-    s; every other column a channel with its name, dtype and unit, `ecs_mode` and
+    s; every other column but the mode name columns a channel with its name, dtype and unit, `ecs_mode` and
     `fuel_mode` with their names as a value-to-text conversion), `mdf_events` and
     `header_comment`; the header's start time is the run's start."""
     from asammdf import MDF, Signal
@@ -207,8 +209,8 @@ def write_mdf(s: ScenarioTables, path: Path) -> list[Path]:
     for acq_name, comment, rows, units in channel_groups(s):
         t = rows.t_s.to_numpy(np.float64)
         signals = []
-        for c in rows.columns.drop("t_s"):
-            codes = names.get(CODE_NAMES.get(c)) or {}
+        for c in rows.columns.drop(["t_s", *NAME_COLUMNS], errors="ignore"):
+            codes = names.get(NAMED_CODES.get(c)) or {}
             conversion = None
             if codes:
                 conversion = {"default": b""}

@@ -1,6 +1,6 @@
 """The engine on its propeller curve under the reference ECS: per load point the speed, brake
 power, BSFC, indicated efficiency, pmax, IMEP, the mean friction and the exhaust outflow
-temperature, from the last cycles of a settled run (the part-load table of the
+temperature and the share of the fuel's energy lost to the walls, from the last cycles of a settled run (the part-load table of the
 part-load and air-path issue).
 
     python benchmarks/propeller_curve.py [--engine x62df] [--loads 25 50 75 100] [--seconds 40]
@@ -78,6 +78,8 @@ def main():
                    pmax_bar=round(float(np.mean(col("pmax_bar"))), 1), imep_bar=round(imep, 2),
                    fmep_bar=round(fmep, 3), indicated_efficiency=round(p_ind / energy_w, 4),
                    exh_out_t_c=round(float(np.mean(col("exh_out_t_c"))), 1),
+                   wall_heat_share=round(float(np.mean(col("wall_heat_kj"))) * 1e3 * n_cyl * cycles_per_s / energy_w, 4)
+                   if "wall_heat_kj_1" in c else None,
                    air_excess=round(float(np.mean(col("lambda"))), 2))
         if a.fuel == "gas":
             row["bsec_kj_per_kwh"] = round(energy_w / p_brake * 3.6e3, 0)

@@ -114,6 +114,17 @@ class SafetyValve:
 
 
 @dataclass(frozen=True)
+class WallHeat:
+    """Heat lost to the combustion chamber's walls by Woschni's correlation (docs/physics.md
+    "Wall heat"): the correlation's coefficient times calibration_factor, and the surface
+    temperatures of the cover (head), the piston crown and the liner."""
+    calibration_factor: float = _num("", 0, 10)       # 0: adiabatic walls
+    head_temperature_c: float = _num("degC", 20, 800)
+    piston_temperature_c: float = _num("degC", 20, 800)
+    liner_temperature_c: float = _num("degC", 20, 800)
+
+
+@dataclass(frozen=True)
 class Rail:
     """A common rail (paper sec. "Fuel oil system"): constant volume, fluid bulk modulus."""
     volume_l: float = _num("l", 0, 100_000, open_lo=True)
@@ -279,7 +290,7 @@ class CCMLayout:
 _TABLES = {
     "engine": EngineInfo, "geometry": Geometry, "scavenge_ports": ScavengePorts,
     "exhaust_valve": ExhaustValve, "start_air": StartAir, "gas": GasProperties,
-    "combustion": Combustion, "safety_valve": SafetyValve, "mechanics": Mechanics, "load": LoadSpec,
+    "combustion": Combustion, "safety_valve": SafetyValve, "wall_heat": WallHeat, "mechanics": Mechanics, "load": LoadSpec,
     "receivers": Receivers, "ccm": CCMLayout, "fuel_rail": Rail, "fuel_pumps": Pumps,
     "injectors": InjectorMap, "feedback": Feedback,
 }
@@ -297,6 +308,7 @@ class EngineSpec:
     gas: GasProperties
     combustion: Combustion
     safety_valve: SafetyValve
+    wall_heat: WallHeat
     mechanics: Mechanics
     load: LoadSpec
     receivers: Receivers

@@ -2,7 +2,7 @@
 cylinder or pump index (docs/design.md: `rail_p_bar`, `p_cyl_bar_3`, `t_s`)."""
 from __future__ import annotations
 
-UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "l", "s", "g")
+UNITS = ("rpm", "bar", "pct", "deg", "knm", "ms", "kw", "kj", "l", "s", "g")
 # suffixes written otherwise as units: `t_cyl_k` in K, `exh_out_t_c` in degC
 SUFFIX_UNITS = {"k": "K", "c": "degC"}
 # columns whose name carries no unit suffix

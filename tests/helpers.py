@@ -39,6 +39,12 @@ def frozen_receivers(params):
     return replace(params, rec_alpha=params.rec_alpha * 0)
 
 
+def adiabatic(params):
+    """Params whose walls take no heat (Woschni's coefficient zero): the closed-cylinder
+    checks of the first law and of isentropic compression."""
+    return replace(params, wall=replace(params.wall, coef=params.wall.coef * 0))
+
+
 def species_masses(records):
     """(air, burned, diesel, fuel gas) masses of the charge (kg, float64) from a state or
     records: the state carries the total and the last three."""

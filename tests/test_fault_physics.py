@@ -136,7 +136,7 @@ def test_a_steady_cycle_balances_mass_and_energy(steady_cycle, x62):
     """Per cylinder and cycle: the mass at its end is its mass at the start plus every
     flow in and out and the fuel injected, within 1e-6 of the cylinder mass; the energy
     closes within 0.5 % of the fuel heat: heat released + enthalpy in = work + enthalpy out
-    (no wall heat); and the fuel injected burns (lambda > 1)."""
+    + heat to the walls; and the fuel injected burns (lambda > 1)."""
     c = steady_cycle
     assert np.all(np.asarray(c.cycles) >= 3)
     assert np.max(np.abs(np.asarray(c.last_mass_err))) < 1e-6

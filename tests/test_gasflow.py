@@ -70,12 +70,16 @@ def test_window_overlap_matches_brute_force(start, width, a0, span):
 def test_flow_function_polynomial_matches_the_closed_form(x62, dtype, rel):
     """psi = sqrt(1 - pr) x polynomial (what the step evaluates) against the paper's closed
     form in float64 over the whole subcritical range. float32: the whole flow expression is
-    within 1e-6 (measured 6.2e-7; the closed form evaluated in float32 is off by 2.8e-6)."""
+    within 1e-6 (measured 6.2e-7; the closed form evaluated in float32 is off by 2.8e-6), at
+    the pressure ratio the step sees (the float32 quotient: near pr_lin = 0.995 its rounding
+    alone moves sqrt(1 - pr) by up to 6e-6, which no evaluation of psi can undo)."""
     from enginesim.plant.params import flow_function
     params = plant.make_params(x62, dtype=dtype)
     pr = np.linspace(float(params.pr_crit), float(params.pr_lin), 997)
     p_up, t = 20e5, 600.0
+    p_dn = np.asarray(pr * p_up, dtype)
     got = np.asarray(mass_flow(params, np.asarray(1e-3, dtype), np.asarray(p_up, dtype), np.asarray(t, dtype),
-                               np.asarray(pr * p_up, dtype), np.asarray(t, dtype)))
-    want = 1e-3 * p_up / np.sqrt(float(params.gas_r) * t) * flow_function(pr, float(params.kappa))
+                               p_dn, np.asarray(t, dtype)))
+    seen = (p_dn / np.asarray(p_up, dtype)).astype(float)
+    want = 1e-3 * p_up / np.sqrt(float(params.gas_r) * t) * flow_function(seen, float(params.kappa))
     np.testing.assert_allclose(got, want, rtol=rel)

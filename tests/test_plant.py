@@ -11,7 +11,7 @@ from enginesim.plant import thermo
 from enginesim.plant.mechanics import advance_speed, induced_torque
 from enginesim.plant.params import RPM
 
-from helpers import RESIDUALS, frozen_receivers, internal_energy, mixed_scenarios, replace, run, species_masses
+from helpers import RESIDUALS, adiabatic, frozen_receivers, internal_energy, mixed_scenarios, replace, run, species_masses
 
 
 def closed_valves(inputs):
@@ -23,8 +23,9 @@ def closed_valves(inputs):
 def test_motoring_compression_is_isentropic(x62, dtype):
     """Ports and valve closed from port closing (220 deg) to TDC: the charge's entropy holds,
     integral(c_v(T) / T dT) = -R ln(V / V0) with the mixture's c_v(T) and R (`thermo`,
-    the charge's recorded composition), to 1 % of the R ln(V0 / V) the compression spans."""
-    params = plant.make_params(x62, dtype=dtype)
+    the charge's recorded composition), to 1 % of the R ln(V0 / V) the compression spans;
+    adiabatic walls (wall heat would lower the entropy: test_wallheat)."""
+    params = adiabatic(plant.make_params(x62, dtype=dtype))
     state = plant.init_state(params, crank_deg=220.0, speed_rpm=97.0)
     inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype=dtype))
     _, rec = run(params, state, inputs, 240, spec=x62)   # 240 steps of 0.58 deg: 220 -> 359.7 deg
@@ -46,7 +47,7 @@ def test_motoring_compression_is_isentropic(x62, dtype):
 def test_closed_cylinder_conserves_mass_and_energy(params64, x62):
     """All restrictions shut, no heat: mass exact, U returns within 0.5 % after a revolution,
     and U + integral(p dV) stays constant within 0.5 % of U at any point."""
-    params = replace(params64, port_cd_width=params64.port_cd_width * 0)
+    params = adiabatic(replace(params64, port_cd_width=params64.port_cd_width * 0))
     state = plant.init_state(params, crank_deg=90.0, speed_rpm=100.0)   # 600 steps per rev
     inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype="float64"))
     _, rec = run(params, state, inputs, 600, spec=x62)

@@ -24,20 +24,20 @@ ENERGY_FLOOR_SHARE = 1e-4  # ... or this share of the charge's energy (float32 r
 KINDS = ("temperature", "pressure", "energy balance", "mass balance")
 
 
-def ratio(params: PlantParams, masses0, temp0, masses1, temp1, p1, heat, enthalpy, work, injected, mass_err):
+def ratio(params: PlantParams, masses0, temp0, masses1, temp1, p1, heat, wall, enthalpy, work, injected, mass_err):
     """The envelope's ratios (4,) in KINDS order, each the worst over the cylinders (> 1:
     outside): the gas temperature over T_MAX_K, the pressure over P_LIMIT_FACTOR x the pmax
     limit, the step's first-law residual over ENERGY_TOL of its turnover, and the species'
     mass error over MASS_TOL. masses0/masses1 (SPECIES-tuples) and temp0/temp1 the charge
-    before and after the step, p1 its pressure after; heat released, enthalpy in - out and
-    work over the step (J), diesel injected (kg), all (C,). The turnover is the sum of the
+    before and after the step, p1 its pressure after; heat released, heat to the walls,
+    enthalpy in - out and work over the step (J), diesel injected (kg), all (C,). The turnover is the sum of the
     step's energy terms' magnitudes, the heating of the injected fuel among them."""
     th = params.thermo
     u0 = thermo.energy(th, masses0, temp0, jnp)
     du = thermo.energy(th, masses1, temp1, jnp) - u0
-    turnover = heat + jnp.abs(enthalpy) + jnp.abs(work) + injected * thermo.species_u(th, 2, temp0, jnp)
+    turnover = heat + jnp.abs(wall) + jnp.abs(enthalpy) + jnp.abs(work) + injected * thermo.species_u(th, 2, temp0, jnp)
     floor = jnp.maximum(ENERGY_FLOOR_J, ENERGY_FLOOR_SHARE * jnp.abs(u0))
-    res = jnp.abs(du - (heat + enthalpy - work)) / (ENERGY_TOL * jnp.maximum(turnover, floor))
+    res = jnp.abs(du - (heat - wall + enthalpy - work)) / (ENERGY_TOL * jnp.maximum(turnover, floor))
     temp, p = temp1, p1
     return jnp.stack([jnp.max(temp) / T_MAX_K, jnp.max(p) / (P_LIMIT_FACTOR * params.comb.pmax_limit),
                       jnp.max(res), jnp.max(mass_err) / MASS_TOL])

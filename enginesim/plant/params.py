@@ -14,6 +14,7 @@ import numpy as np
 from .._pytree import pytree_dataclass
 from ..spec import SIGNALS_CYLINDER, SIGNALS_ENGINE, EngineSpec
 from .thermo import Thermo, thermo_params
+from .wallheat import WallParams, wall_params
 from ..jaxmode import entry
 
 BAR = 1e5
@@ -125,6 +126,7 @@ class PlantParams:
     gas_r: jnp.ndarray
     thermo: Thermo
     comb: CombustionParams
+    wall: WallParams                # Woschni's wall heat (`wallheat`)
     exh_volume: jnp.ndarray         # m3, exhaust receiver (mixing of the outflow's composition)
     pr_crit: jnp.ndarray            # critical pressure ratio
     pr_lin: jnp.ndarray             # start of the linearised region near 1
@@ -277,6 +279,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         **{k_: f(v) for k_, v in values.items()},
         thermo=thermo_params(gas.gas_constant_j_per_kg_k if gas else 518.3, f),
         comb=_combustion(spec, f),
+        wall=wall_params(spec, f),
         rail=rail, inj=_injector(spec.injectors, f),
         pilot_rail=_rail(pil.rail, [pil.pump.vmax_l_per_min / 6e4], pil.pump, f) if pil else None,
         pilot_inj=_injector(pil.injectors, f) if pil else None,

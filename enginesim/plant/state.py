@@ -12,6 +12,7 @@ from .gas import P_AMBIENT
 from .kinematics import piston
 from .params import RPM, PlantParams
 from .receivers import boundary
+from .wallheat import reference
 from ..jaxmode import entry
 
 N_SOURCES = 3   # heat sources: main diesel, pilot diesel, gas
@@ -33,7 +34,8 @@ class CycleEval:
     burned: jnp.ndarray        # kg of fuel burned
     air: jnp.ndarray           # kg of fresh air in the cylinder when it last closed
     e_in: jnp.ndarray          # J, heat released + enthalpy in
-    e_out: jnp.ndarray         # J, work (true p dV) + enthalpy out
+    e_out: jnp.ndarray         # J, work (true p dV) + enthalpy out + heat to the walls
+    wall: jnp.ndarray          # J, heat to the walls (`wallheat`)
     m_flow: jnp.ndarray        # kg, net inflow through every restriction + fuel injected
     m_start: jnp.ndarray       # kg in the cylinder at the cycle's start
     exh_mt: jnp.ndarray        # kg K, exhaust-valve outflow x temperature
@@ -47,6 +49,7 @@ class CycleEval:
     last_air: jnp.ndarray
     last_e_in: jnp.ndarray
     last_e_out: jnp.ndarray
+    last_wall: jnp.ndarray
     last_mass_err: jnp.ndarray # the cycle's mass balance: (end - start - m_flow) / start
     last_exh_t: jnp.ndarray    # K, mass-mean temperature of the exhaust gas
     cycles: jnp.ndarray        # int32, completed cycles; -1 until the first BDC
@@ -74,6 +77,7 @@ class PlantState:
     ev_lift: jnp.ndarray       # (C,) m
     heat_rate: jnp.ndarray     # (C, 3) W, PT1 states of the heat release law per source (the demand)
     heat_w: jnp.ndarray        # (C,) W, heat released in the last step (what burned of the demand)
+    wall_ref: jnp.ndarray      # (C, 2) the wall heat's reference where each cylinder last sealed (`wallheat.reference`)
     load: jnp.ndarray          # lagged indicated power / rated power
     rail_p: jnp.ndarray        # Pa, main rail
     pilot_p: jnp.ndarray       # Pa, pilot rail (feed pressure on diesel engines)
@@ -126,6 +130,11 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
         shut = (local >= params.trap_angle) | (local < params.ev_open_angle)
         mass = jnp.where(shut, p_scav * v_trap / (params.gas_r * t_scav), mass)
         temp = jnp.where(shut, t_scav * (v_trap / vol) ** (INIT_KAPPA - 1.0), temp)
+        v_ref = jnp.where(shut, v_trap, vol)
+    else:
+        v_ref = vol
+    # the wall heat's motored pressure: from the air as filled, or as trapped at closing
+    wall_ref = reference(params.wall, p_scav, v_ref, t_scav)
     rail = params.rail.nominal_p if running else params.rail.feed_p
     pr = params.pilot_rail
     pilot = (pr.nominal_p if running else pr.feed_p) if pr is not None else jnp.asarray(0.0, dt)
@@ -134,7 +143,7 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
     zeros3 = jnp.zeros((c, N_SOURCES), dt)
     return PlantState(
         step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
-        mass=mass, temp=temp, ev_lift=zeros, heat_rate=zeros3, heat_w=zeros, load=load,
+        mass=mass, temp=temp, ev_lift=zeros, heat_rate=zeros3, heat_w=zeros, wall_ref=wall_ref, load=load,
         rail_p=jnp.asarray(rail, dt), pilot_p=jnp.asarray(pilot, dt), relief=jnp.zeros((2,), dt),
         inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
         gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),
@@ -147,9 +156,9 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
         diag=jnp.zeros((params.n_act,), dt),
         cycle=CycleEval(p_prev=mass * params.gas_r * temp / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, burned=zeros, air=mass, e_in=zeros, e_out=zeros,
-                        m_flow=zeros, m_start=mass,
+                        m_flow=zeros, m_start=mass, wall=zeros,
                         exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
-                        last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_mass_err=zeros,
-                        last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32)),
+                        last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_wall=zeros,
+                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32)),
     )

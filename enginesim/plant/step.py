@@ -1,7 +1,7 @@
 """The plant step: one pure function advancing every cylinder, both rails and the crank
 by dt. A linear pipeline of the stages of docs/design.md, vectorised over the cylinder
 axis: `step` calls one function per stage (`fuel_systems`, `heat_release`,
-`cylinder_gas`, `crank_motion`, `feedback_signals`, `sensor_readings`,
+`wall_heat`, `cylinder_gas`, `crank_motion`, `feedback_signals`, `sensor_readings`,
 `cycle_evaluation`), each taking the parameters, the state and what the stages before it
 gave, and wiring the physics of its own module."""
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from . import combustion, envelope, fuel, gas
+from . import combustion, envelope, fuel, gas, wallheat
 from .actuation import actuate
 from .combustion import closed
 from .cylinders import (Boundary, Charge, advance, port_area, receiver_mix, reservoirs, safety_valve_area,
@@ -26,6 +26,7 @@ from .inputs import PlantInputs
 from .kinematics import pistons_at
 from .mechanics import advance_speed, induced_torque
 from .params import BAR, PlantParams
+from .thermo import cylinder_pressure, mixture
 from .receivers import boundary, lag_load
 from .scenario_arrays import ScenarioParams
 from .sensors import sense, with_noise
@@ -167,17 +168,20 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     act = settle(actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos))  # 1. actuation
     fs = fuel_systems(params, state, inputs, act, local0, dphi, gate)                    # 2. fuel systems
     burn = heat_release(params, state, act, fs, dphi, settle)                            # 2b. combustion
-    cyl = cylinder_gas(params, state, act, fs, burn, gate, settle)                       # 3. cylinders
+    wall = wall_heat(params, state, burn, settle)                                        # 2c. wall heat
+    cyl = cylinder_gas(params, state, act, fs, burn, wall, gate, settle)                 # 3. cylinders
     mech = crank_motion(params, state, inputs, act, burn, cyl, dphi)                     # 4. mechanics
     ring, fb = feedback_signals(params, scen, state, inputs, act, cyl, gate)             # 5. feedback
     sensed, valid, held = sensor_readings(params, scen, state, t, fs, cyl, mech, fb, gate)  # 6. sensors
-    cycle = cycle_evaluation(params, state, sensed, fs, burn, cyl, mech, local0, dphi)   # 7. evaluation
+    cycle = cycle_evaluation(params, state, sensed, fs, burn, wall, cyl, mech, local0, dphi)  # 7. evaluation
 
     # the next step's look-ups, set on the new state
     burned1, diesel1, gas1 = cyl.species1
     return prime(params, scen, PlantState(
         step=state.step + 1, rev=mech.rev, crank=mech.crank, omega=mech.omega1, mass=cyl.mass1, temp=cyl.temp1,
         burned=burned1, diesel=diesel1, fuel_gas=gas1, exh_comp=cyl.exh_comp, heat_w=burn.heat_w,
+        wall_ref=wallheat.update_reference(params.wall, state.wall_ref, burn.sealed[1] & ~burn.sealed[0], cyl.p1,
+                                           burn.pistons[1][1], cyl.temp1),
         envelope=jnp.maximum(state.envelope, cyl.worst),
         ev_lift=act.lift1, heat_rate=burn.heat1, load=mech.load1, rail_p=fs.rail_p, pilot_p=fs.pilot_p,
         relief=jnp.stack([fs.relief, fs.p_relief]),
@@ -256,10 +260,22 @@ def heat_release(params: PlantParams, state: PlantState, act, fs: Fuel, dphi, se
     return Burn(heat1, ((x0, v0, g0), (x1, v1, g1)), injected, masses0, (sealed0, sealed1), burn_kg, heat_w)
 
 
-def cylinder_gas(params: PlantParams, state: PlantState, act, fs: Fuel, burn: Burn, gate, settle) -> Cylinders:
+def wall_heat(params: PlantParams, state: PlantState, burn: Burn, settle):
+    """2c. Heat to the walls (C,) W by Woschni's correlation, at the step's start
+    (`wallheat.loss`), held over the step as the heat release is."""
+    (_, v0, _), _ = burn.pistons
+    _, cv = mixture(params.thermo, burn.masses0, state.temp, jnp)
+    p0 = cylinder_pressure(params.thermo, state, v0)
+    return settle(wallheat.loss(params.wall, p0, state.temp, v0, state.omega, burn.sealed[0], state.wall_ref,
+                                state.mass * cv, params.dt_s))
+
+
+def cylinder_gas(params: PlantParams, state: PlantState, act, fs: Fuel, burn: Burn, wall, gate,
+                 settle) -> Cylinders:
     """3. The cylinders over the step between the receivers' boundary: the first law with
     the composition, every flow carrying its upstream's (`cylinders.advance`,
-    `cylinders.species_step`), and the envelope's worst ratio (`envelope.ratio`)."""
+    `cylinders.species_step`), the heat released less the heat to the walls, and the
+    envelope's worst ratio (`envelope.ratio`)."""
     dt = params.dt_s
     (x0, v0, g0), (x1, v1, g1) = burn.pistons
     burn_kg, injected, masses0 = burn.kg, burn.injected, burn.masses0
@@ -279,8 +295,9 @@ def cylinder_gas(params: PlantParams, state: PlantState, act, fs: Fuel, burn: Bu
         cols = (port_area(params, x), valve_area(params, lift), sa_cda, sv_cda)
         return cols + (params.gas.cda * gav,) if params.gas is not None else cols
 
-    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), burn.heat_w)
-    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), burn.heat_w)
+    heat = burn.heat_w - wall
+    b0 = Boundary(v0, params.piston_area * g0 * state.omega, areas(x0, act.lift0, act.gav0), heat)
+    b1 = Boundary(v1, params.piston_area * g1 * state.omega, areas(x1, act.lift1, act.gav1), heat)
     # the start-air, safety and gas admission valves are shut in most steps of most runs:
     # where they are in every scenario, the cylinders skip their (zero) flows (`rates`)
     shut = ~gate.any((sa_cda > 0.0) | (sv_cda > 0.0) | (act.gav0 > 0.0) | (act.gav1 > 0.0))
@@ -291,8 +308,8 @@ def cylinder_gas(params: PlantParams, state: PlantState, act, fs: Fuel, burn: Bu
     out_exh = (jnp.maximum(-flows[1], 0.0) + jnp.maximum(-flows[3], 0.0)) * dt
     exh_comp = receiver_mix(params, state.exh_comp, p_exh, t_exh, out_exh, y0)
     masses1 = (mass1 - burned1 - diesel1 - gas1, burned1, diesel1, gas1)
-    worst = envelope.ratio(params, masses0, state.temp, masses1, temp1, p1, burn.heat_w * dt, h_flow * dt, work * dt,
-                           injected, mass_err)
+    worst = envelope.ratio(params, masses0, state.temp, masses1, temp1, p1, burn.heat_w * dt, wall * dt, h_flow * dt,
+                           work * dt, injected, mass_err)
     admitted = flows[4] * fs.quality * dt if params.gas is not None else jnp.zeros_like(fs.main_kg)
     return Cylinders(p_scav, p_exh, tc_rpm, res, y0, mass1, temp1, p0, p1, flows, h_flow, work,
                      (burned1, diesel1, gas1), exh_comp, masses1, worst, admitted)
@@ -341,11 +358,11 @@ def sensor_readings(params: PlantParams, scen: ScenarioParams, state: PlantState
                           lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
 
 
-def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, burn: Burn, cyl: Cylinders,
+def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, burn: Burn, wall, cyl: Cylinders,
                      crank: Crank, local0, dphi):
     """7. Evaluation per cylinder and cycle (`evaluation.update_cycle`): from the sensed
-    cylinder pressure pmax, its angle and IMEP; from the plant the fuel, heat, trapped air
-    and the balances."""
+    cylinder pressure pmax, its angle and IMEP; from the plant the fuel, heat, wall heat,
+    trapped air and the balances."""
     dt = params.dt_s
     (_, v0, _), (_, v1, _) = burn.pistons
     burn_kg, flows = burn.kg, cyl.flows
@@ -359,5 +376,6 @@ def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, b
                         jnp.maximum(-flows[1], 0.0) * dt, state.temp, local1=crank.crank - params.tdc_angle,
                         burned=burn_kg.main + burn_kg.pilot + burn_kg.gas,
                         air=jnp.where(sealed1 & ~sealed0, cyl.masses1[0], -1.0),
-                        e_in=burn.heat_w * dt + h_in, e_out=cyl.work * dt + h_in - cyl.h_flow * dt,
+                        e_in=burn.heat_w * dt + h_in, e_out=cyl.work * dt + h_in - cyl.h_flow * dt + wall * dt,
+                        wall=wall * dt,
                         m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1)

@@ -83,7 +83,8 @@ def resolved_frame(params: plant.PlantParams, s: plant.PlantState) -> dict:
 
 
 # per cylinder and cycle, the cycles table's columns `<name>_<i>` (then the completion time)
-CYCLE_VALUES = ("pmax_bar", "pmax_deg", "imep_bar", "fuel_g", "burned_g", "air_g", "lambda", "exh_out_t_c")
+CYCLE_VALUES = ("pmax_bar", "pmax_deg", "imep_bar", "fuel_g", "burned_g", "air_g", "lambda", "exh_out_t_c",
+                "wall_heat_kj")
 
 
 def cycle_values(params, c, t):
@@ -91,12 +92,12 @@ def cycle_values(params, c, t):
     the time t: pmax, its angle, IMEP (sensed pressure); fuel injected (diesel, and gas
     admitted) and burned, fresh air trapped at closing, the air excess ratio of that air
     over the fuel's stoichiometric need, the mass-mean temperature of the exhaust valve's
-    outflow (plant)."""
+    outflow and the heat lost to the walls (plant)."""
     fuel = c.last_fuel
     need = params.comb.afr[0] * (fuel[..., 0] + fuel[..., 1]) + params.comb.afr[1] * fuel[..., 2]
     lam = jnp.where(need > 0.0, c.last_air / jnp.where(need > 0.0, need, 1.0), jnp.nan)
     vals = [c.last_pmax / BAR, jnp.degrees(c.last_pmax_angle), c.last_imep / BAR, jnp.sum(fuel, -1) * 1e3,
-            c.last_burned * 1e3, c.last_air * 1e3, lam, c.last_exh_t - 273.15]
+            c.last_burned * 1e3, c.last_air * 1e3, lam, c.last_exh_t - 273.15, c.last_wall / 1e3]
     return jnp.stack(vals + [jnp.broadcast_to(t, c.last_pmax.shape).astype(c.last_pmax.dtype)], axis=-1)
 
 

@@ -119,7 +119,8 @@ class _Tables:
         """Per scenario and revolution: as the ECS's signal processor reports them
         pmax_bar_<i>, pmax_deg_<i>, imep_bar_<i>; from the plant fuel_g_<i> (injected, gas
         admitted), burned_g_<i>, air_g_<i> (fresh air trapped at closing), lambda_<i> and
-        exh_out_t_c_<i> (mass-mean exhaust valve outflow temperature)."""
+        exh_out_t_c_<i> (mass-mean exhaust valve outflow temperature) and wall_heat_kj_<i>
+        (heat lost to the walls)."""
         return self.table("cycles")
 
     def events(self) -> pd.DataFrame:

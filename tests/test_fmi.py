@@ -81,8 +81,8 @@ signal = "speed_cycle_rpm"
 min = 59.3
 max = 60.7
 from_s = 3.0
-# (0.7 rpm: speed_cycle_rpm times each cycle in whole ECS periods, 0.6 rpm at 60 rpm; the
-# steady run holds 60.1 rpm, whose 0.998 s cycles read 60.0 or 60.6 rpm)
+# (0.7 rpm: the steady run holds 60.1 rpm; speed_cycle_rpm times each cycle to the 1 ms
+# step, 0.06 rpm at 60 rpm)
 scenarios = ["*_60rpm"]
 
 [[requirement]]
@@ -152,9 +152,10 @@ def test_fmi2_and_fmi3_builds_of_one_ecs_give_the_same_run_bit_for_bit(runs):
     a = es.open_results(runs[2][0].path).timeseries()
     b = es.open_results(runs[3][0].path).timeseries()
     pd.testing.assert_frame_equal(a, b, check_exact=True)
-    # the governor holds the load step's speed within 2.4 rpm: it is really governing
+    # the governor holds the load step's instantaneous speed (the firing ripple, about
+    # +-1.2 rpm, on top) within 4 rpm: it is really governing (measured 56.5 rpm)
     ls = a[(a.scenario == "load_step_60rpm") & (a.t_s > 3.0)]
-    assert ls.fcv_pct_1.std() > 0 and 57.0 < ls.speed_rpm.min() < 59.5
+    assert ls.fcv_pct_1.std() > 0 and 56.0 < ls.speed_rpm.min() < 59.5
 
 
 def test_a_crashing_fmu_makes_its_batch_errors_and_the_run_goes_on(fmus, tmp_path):

@@ -90,6 +90,21 @@ def test_crank_window_records_every_step(fused, x62):
     assert abs(work_j) == pytest.approx(imep * 1e5 * swept_l * 1e-3, rel=0.05)
 
 
+def test_a_cycle_ends_to_the_step_so_a_revolution_is_360_deg(fused):
+    """Consecutive rows of the cycles table are one revolution apart: where both fall in the
+    crank window (a sample every step), the crank travelled 360 deg between their times,
+    within one step's 0.48 deg at 80 rpm (timed at the ECS period's end they were up to 10
+    steps off: 4.8 deg, the revolution speed then 1 rpm coarse)."""
+    c = fused.crank()
+    crank = np.degrees(np.unwrap(np.radians(c.crank_deg.values.astype(float))))
+    t = fused.cycles().query("scenario == 'rail_a_lost'").t_s.values
+    t = t[(t > c.t_s.iloc[0]) & (t <= c.t_s.iloc[-1])]
+    assert len(t) >= 2
+    at = [int(np.argmin(np.abs(c.t_s.values - x))) for x in t]
+    assert np.abs(c.t_s.values[at] - t).max() < 1e-4          # on the step grid
+    assert np.abs(np.diff(crank[at]) - 360.0).max() < 0.5
+
+
 class NaNInjector:
     """The reference ECS, except that scenario `row` gets non-finite FCV commands from t_s
     on (a controller bug; a NaN timing angle would only never fire)."""

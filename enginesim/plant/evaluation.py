@@ -11,13 +11,14 @@ from .state import CycleEval
 
 
 def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, fuel, heat,
-                 exh_out, exh_t, local1=None, *, burned, air, e_in, e_out, wall, m_flow, mass1) -> CycleEval:
+                 exh_out, exh_t, local1=None, *, burned, air, e_in, e_out, wall, m_flow, mass1, step1) -> CycleEval:
     """Accumulate one step; latch and restart when a cylinder passes its BDC.
     p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel (kg injected or admitted),
     heat (J released): (C, 3); burned kg, air (the fresh air where the cylinder closed in
     this step, else negative), e_in and e_out (J: heat + enthalpy in, work + enthalpy out),
     wall (J: heat to the walls, in e_out too), m_flow (kg: net inflow and fuel injected in
-    the step) and mass1 (kg after it) (C,).
+    the step) and mass1 (kg after it) (C,); step1 the state's step count after the step
+    (the cycle's end, to the step: the time a tachometer's revolution is taken from).
     local1: each cylinder's angle after the step as the next step's local0 will be
     computed (from the wrapped crank the state keeps), so that a BDC crossing is found in
     exactly one step: taken as local0 + dphi, it could round to just before BDC in one
@@ -57,4 +58,5 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
         last_mass_err=jnp.where(latch, (mass1 - ce.m_start - m_flow_acc) / ce.m_start, ce.last_mass_err),
         last_exh_t=jnp.where(latch & (exh_m > 1e-6), exh_mt / jnp.maximum(exh_m, 1e-12), ce.last_exh_t),
         cycles=ce.cycles + done.astype(ce.cycles.dtype),
+        last_step=jnp.where(latch, step1, ce.last_step),
     )

@@ -53,6 +53,7 @@ class CycleEval:
     last_mass_err: jnp.ndarray # the cycle's mass balance: (end - start - m_flow) / start
     last_exh_t: jnp.ndarray    # K, mass-mean temperature of the exhaust gas
     cycles: jnp.ndarray        # int32, completed cycles; -1 until the first BDC
+    last_step: jnp.ndarray     # int32, the step count where the last completed cycle ended
 
 
 @pytree_dataclass
@@ -160,5 +161,6 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
                         exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
                         last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_wall=zeros,
-                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32)),
+                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32),
+                        last_step=jnp.zeros((c,), jnp.int32)),
     )

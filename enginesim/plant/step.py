@@ -378,4 +378,4 @@ def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, b
                         air=jnp.where(sealed1 & ~sealed0, cyl.masses1[0], -1.0),
                         e_in=burn.heat_w * dt + h_in, e_out=cyl.work * dt + h_in - cyl.h_flow * dt + wall * dt,
                         wall=wall * dt,
-                        m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1)
+                        m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1, step1=state.step + 1)

@@ -146,14 +146,14 @@ def period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, save
         rows = jnp.broadcast_to(jnp.arange(buf.shape[0])[:, None], idx.shape)
         new_bufs.append(buf.at[rows, idx].set(jnp.swapaxes(y, 0, 1), mode="drop"))
     t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
-    cyc = _record_cycles(params, cyc, state0.cycle, state.cycle, ok, t)
+    cyc = _record_cycles(params, cyc, state0.cycle, state.cycle, ok)
     x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
     # relief flags per step (n_ecs, B, 2) -> (B, 2)
     return (state, hl, tuple(new_bufs), cyc), x, jnp.any(relief, axis=0), t
 
 
 
-def _record_cycles(params, cyc, before, after, ok, t):
+def _record_cycles(params, cyc, before, after, ok):
     """Per-cylinder cycle results into a ring (B, K, C, N_CYC) at slot (cycle number mod
     K): `records.cycle_values` (the completion time last). A cylinder completes at
     most one cycle per ECS period, so checking once a period catches every cycle,
@@ -161,7 +161,7 @@ def _record_cycles(params, cyc, before, after, ok, t):
     done = (after.cycles > before.cycles) & (after.cycles >= 1) & ok[:, None]
     k = cyc.shape[1]
     slot = jnp.where(done, jnp.mod(after.cycles, k), k)
-    vals = cycle_values(params, after, t)
+    vals = cycle_values(params, after)
     rows = jnp.broadcast_to(jnp.arange(cyc.shape[0])[:, None], slot.shape)
     cols = jnp.broadcast_to(jnp.arange(cyc.shape[2])[None, :], slot.shape)
     return cyc.at[rows, slot, cols].set(vals, mode="drop")

@@ -87,9 +87,10 @@ CYCLE_VALUES = ("pmax_bar", "pmax_deg", "imep_bar", "fuel_g", "burned_g", "air_g
                 "wall_heat_kj")
 
 
-def cycle_values(params, c, t):
+def cycle_values(params, c):
     """(..., C, len(CYCLE_VALUES) + 1) the last completed cycle's values of CycleEval c and
-    the time t: pmax, its angle, IMEP (sensed pressure); fuel injected (diesel, and gas
+    the time it ended (s, to the step; the period's end would quantise a revolution's
+    speed to 1 rpm at 80 rpm and 10 ms): pmax, its angle, IMEP (sensed pressure); fuel injected (diesel, and gas
     admitted) and burned, fresh air trapped at closing, the air excess ratio of that air
     over the fuel's stoichiometric need, the mass-mean temperature of the exhaust valve's
     outflow and the heat lost to the walls (plant)."""
@@ -98,6 +99,7 @@ def cycle_values(params, c, t):
     lam = jnp.where(need > 0.0, c.last_air / jnp.where(need > 0.0, need, 1.0), jnp.nan)
     vals = [c.last_pmax / BAR, jnp.degrees(c.last_pmax_angle), c.last_imep / BAR, jnp.sum(fuel, -1) * 1e3,
             c.last_burned * 1e3, c.last_air * 1e3, lam, c.last_exh_t - 273.15, c.last_wall / 1e3]
+    t = c.last_step.astype(params.dt_s.dtype) * params.dt_s
     return jnp.stack(vals + [jnp.broadcast_to(t, c.last_pmax.shape).astype(c.last_pmax.dtype)], axis=-1)
 
 

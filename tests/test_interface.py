@@ -81,5 +81,5 @@ def test_the_interface_of_an_engine_file_and_a_bad_name(tmp_path, capsys):
 
 
 def test_docs_interface_md_is_what_the_code_generates():
-    """Regenerate with `python -m enginesim.interface docs/interface.md`."""
+    """Regenerate with `python -m enginesim.ecs.interface docs/interface.md`."""
     assert DOC.read_text() == document(), "docs/interface.md is out of date"

@@ -15,9 +15,10 @@ from enginesim.plant import thermo
 # 1e-6 m3/s is 0.005 bar of rail pressure): differences of quantities far larger than
 # themselves, so their rounding is those quantities'; tests
 # comparing runs to rounding hold them to these absolute tolerances in their own unit
-# (float32, float64)
+# (float32, float64; float32's unburnt diesel 1e-5 kg since wall heat: found 1.3e-6 kg on
+# 15.6 g after the 1600 steps of the mixed batch)
 RESIDUALS = {".envelope": (5e-3, 1e-9), ".cycle.last_mass_err": (1e-5, 1e-12),
-             ".diesel": (1e-7, 1e-12), ".fuel_gas": (1e-6, 1e-12), ".relief": (1e-6, 1e-12)}
+             ".diesel": (1e-5, 1e-12), ".fuel_gas": (1e-6, 1e-12), ".relief": (1e-6, 1e-12)}
 
 
 def replace(tree, **kw):

@@ -73,11 +73,13 @@ def test_plant_step_agrees_with_vmapped_step(x62, dtype, mixed):
     state: a mixed batch (start air, a start, faults in different segments, gas operation:
     none of the step's batch-level skips applies) and two copies of one warm diesel
     scenario (all apply). Integers (steps, cycle counts, segments) and flags equal; floats
-    to rounding, 4e-5 (float32) or 1e-12 (float64) of each leaf's largest magnitude (found:
-    1.6e-5 on a cylinder's mass, and 5e-15: the nozzle law up to a pressure ratio of 0.995
-    turns a rounding of the ratio into 1 / (2 (1 - pr)) = 100 times its size in the flow, where
-    the linear region from 0.97 did 17 times), residuals to `helpers.RESIDUALS`: the operations are the same, but XLA fuses,
-    and so contracts multiply-adds, differently in the two layouts."""
+    to rounding, 3e-4 (float32) or 1e-12 (float64) of each leaf's largest magnitude (found:
+    1.6e-4 on a cylinder's temperature, and 5e-15). float32 is only held to its own
+    accumulated rounding, which wall heat and the nozzle law up to 0.995 raised from 5.5e-6:
+    the same scenario ends at 1442.55 K alone, 1442.31 K in a batch (the vmapped layout),
+    1442.55 K through lastwise, 1442.52 K in float64; float64 is the layouts' check of
+    doing the same operations. Residuals to `helpers.RESIDUALS`: the operations are the
+    same, but XLA fuses, and so contracts multiply-adds, differently in the two layouts."""
     params = plant.make_params(x62, dtype=dtype)
     states, inputs, scens = mixed_scenarios(x62, params)
     if not mixed:
@@ -89,7 +91,7 @@ def test_plant_step_agrees_with_vmapped_step(x62, dtype, mixed):
         return plant.step(params, sc, s, i, BatchGate(AXIS))
     want, got = _vmapped_and_lastwise(step, (state, scen, inp), first=("fb_ring", "table.rows"), n_calls=1600)
     assert int(want.step[0]) == 1600
-    tol = 4e-5 if dtype == "float32" else 1e-12
+    tol = 3e-4 if dtype == "float32" else 1e-12
     for (path, w), g in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
         w, g, where = np.asarray(w), np.asarray(g), jax.tree_util.keystr(path)
         if where in RESIDUALS:

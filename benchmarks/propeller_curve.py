@@ -1,7 +1,7 @@
 """The engine on its propeller curve under the reference ECS: per load point the speed, brake
-power, BSFC, indicated efficiency, pmax, IMEP, the mean friction and the exhaust outflow
-temperature and the share of the fuel's energy lost to the walls, from the last cycles of a settled run (the part-load table of the
-part-load and air-path issue).
+power, BSFC, indicated efficiency, pmax, IMEP, the mean friction, the exhaust outflow
+temperature and the share of the fuel's energy lost to the walls, from the last cycles of
+a settled run (the part-load table of the part-load and air-path issue).
 
     python benchmarks/propeller_curve.py [--engine x62df] [--loads 25 50 75 100] [--seconds 40]
         [--fuel diesel|gas] [--dtype float32|float64]

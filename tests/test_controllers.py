@@ -280,12 +280,15 @@ def test_settings_from_the_command_line_are_toml_values():
 
 
 def test_fuzzing_runs_the_controller_of_the_command_line_and_its_replay_file_names_it(night, tmp_path, capsys):
+    # detect_s 0.3 on the command line, as the tests above (the file says 0.4): the replay's
+    # run below is one warm scenario of this campaign, as their replay is, and so reuses their
+    # compiled program instead of compiling one of its own (the search's batch compiles its own)
     f, _ = night
     fuzz_toml = f.read_text() + '\n[fuzz]\nkinds = ["CCMDropout"]\nbatch = 4\n'
     g = f.parent / "fuzz_me.toml"
     g.write_text(fuzz_toml)
     code = cli.main(["fuzz", str(g), "--budget", "4", "--quiet", "--out", str(tmp_path / "fz"),
-                     "--controller-setting", "detect_s=0.2"])
+                     "--controller-setting", "detect_s=0.3"])
     assert code in (0, 1), capsys.readouterr().err
     report = json.loads((tmp_path / "fz" / "fuzz.json").read_text())
     assert report["simulations"] == 4
@@ -295,7 +298,7 @@ def test_fuzzing_runs_the_controller_of_the_command_line_and_its_replay_file_nam
     from enginesim.campaign import load_campaign
     from enginesim.fuzz import FuzzReport
     c = load_campaign(g)
-    cs = c.controller.overridden(None, [("detect_s", 0.2)])
+    cs = c.controller.overridden(None, [("detect_s", 0.3)])
     sc = dataclasses.replace(c.scenarios[0], name="x")
     rep = FuzzReport(campaign="c", budget=4, falsified=True, simulations=1, first_falsified=1, wall_s=0.0,
                      worst=None, history=None, requirement=c.requirements[0], counterexample=sc, shrunk=sc,
@@ -305,5 +308,5 @@ def test_fuzzing_runs_the_controller_of_the_command_line_and_its_replay_file_nam
     replay.write_text(rep.replay_toml())
     again = load_campaign(replay)
     assert again.controller.entry == "outside_ecs:make" and again.controller.path == (str(f.parent),)
-    assert again.controller.settings_dict == {"detect_s": 0.2}
+    assert again.controller.settings_dict == {"detect_s": 0.3}
     assert run_campaign(replay, tmp_path / "rr").scenarios.status.tolist() == ["ok"]

@@ -17,9 +17,14 @@ from enginesim.sim import faults as flt
 from enginesim.testing import FaultSpace, invariants as inv
 from enginesim.testing import strategies as est
 
-# examples per simulating property: each is a whole batch run (a pair of scenarios)
-EXAMPLES = {"ci": 12, "nightly": 300}.get(os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci"), 12)
-SIM = settings(max_examples=EXAMPLES, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+# examples per simulating property: each is a whole batch run (a pair of scenarios); the two
+# heaviest (both engines' 20 s pairs, and 40 s pairs) draw half as many in ci, all in nightly
+PROFILE = os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci")
+EXAMPLES = {"ci": 12, "nightly": 300}.get(PROFILE, 12)
+HEAVY_EXAMPLES = {"ci": 6, "nightly": 300}.get(PROFILE, 6)
+CHECKS = [HealthCheck.too_slow, HealthCheck.data_too_large]
+SIM = settings(max_examples=EXAMPLES, suppress_health_check=CHECKS)
+SIM_HEAVY = settings(max_examples=HEAVY_EXAMPLES, suppress_health_check=CHECKS)
 SPACES = {name: FaultSpace(es.load_engine(name), duration_s=20.0, max_faults=3) for name in ("x62df", "x92")}
 RECOVERY = FaultSpace(es.load_engine("x62df"), duration_s=40.0, max_faults=3, t_min_s=2.0, t_max_s=10.0)
 
@@ -69,7 +74,7 @@ def test_strategies_shrink_toward_the_simplest_fault():
     assert sc.seed == 0 and sc.initial.speed_rpm > 0
 
 
-@SIM
+@SIM_HEAVY
 @given(space=st.sampled_from(sorted(SPACES)).map(SPACES.get), data=st.data())
 def test_any_fault_combination_keeps_the_engine_physical(space, data):
     """No NaN/inf, status ok (so the plant's physical envelope never tripped: actuator
@@ -141,7 +146,7 @@ def held_speed(draw, space, name):
 RECOVER_S = 15.0   # after a fault ends, the speed is back within 1 % of rated
 
 
-@SIM
+@SIM_HEAVY
 @given(data=st.data())
 def test_engine_returns_to_its_setpoint_after_a_recoverable_fault(data):
     space = RECOVERY

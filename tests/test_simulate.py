@@ -64,10 +64,12 @@ def test_host_mode_equals_fused_mode(fused):
 
 def test_mixed_fault_batch_equals_one_by_one(fused):
     """Each scenario of the mixed batch run alone gives the same records, bit for bit
-    (the driver runs at least two rows per device, so both are vector code)."""
+    (the driver runs at least two rows per device, so both are vector code). Alone in
+    chunks of 0.5 s, so that the two (of 3 s and 2.5 s) share one compiled program; the
+    batch ran in one chunk (chunks do not change a bit: test_streamed_timeseries...)."""
     full = fused.timeseries()
     for sc in mixed()[:2]:
-        alone = es.simulate("x62df", [sc], progress=True).timeseries()     # a tqdm bar on stderr
+        alone = es.simulate("x62df", [sc], progress=True, chunk_s=0.5).timeseries()   # a tqdm bar on stderr
         part = full[full.scenario == sc.name].reset_index(drop=True)
         pd.testing.assert_frame_equal(alone, part)
 

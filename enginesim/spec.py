@@ -290,7 +290,8 @@ class CCMLayout:
 _TABLES = {
     "engine": EngineInfo, "geometry": Geometry, "scavenge_ports": ScavengePorts,
     "exhaust_valve": ExhaustValve, "start_air": StartAir, "gas": GasProperties,
-    "combustion": Combustion, "safety_valve": SafetyValve, "wall_heat": WallHeat, "mechanics": Mechanics, "load": LoadSpec,
+    "combustion": Combustion, "safety_valve": SafetyValve, "wall_heat": WallHeat, "mechanics": Mechanics,
+    "load": LoadSpec,
     "receivers": Receivers, "ccm": CCMLayout, "fuel_rail": Rail, "fuel_pumps": Pumps,
     "injectors": InjectorMap, "feedback": Feedback,
 }

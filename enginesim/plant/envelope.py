@@ -30,8 +30,9 @@ def ratio(params: PlantParams, masses0, temp0, masses1, temp1, p1, heat, wall, e
     limit, the step's first-law residual over ENERGY_TOL of its turnover, and the species'
     mass error over MASS_TOL. masses0/masses1 (SPECIES-tuples) and temp0/temp1 the charge
     before and after the step, p1 its pressure after; heat released, heat to the walls,
-    enthalpy in - out and work over the step (J), diesel injected (kg), all (C,). The turnover is the sum of the
-    step's energy terms' magnitudes, the heating of the injected fuel among them."""
+    enthalpy in - out and work over the step (J), diesel injected (kg), all (C,). The
+    turnover is the sum of the step's energy terms' magnitudes, the heating of the injected
+    fuel among them."""
     th = params.thermo
     u0 = thermo.energy(th, masses0, temp0, jnp)
     du = thermo.energy(th, masses1, temp1, jnp) - u0

@@ -90,10 +90,10 @@ CYCLE_VALUES = ("pmax_bar", "pmax_deg", "imep_bar", "fuel_g", "burned_g", "air_g
 def cycle_values(params, c):
     """(..., C, len(CYCLE_VALUES) + 1) the last completed cycle's values of CycleEval c and
     the time it ended (s, to the step; the period's end would quantise a revolution's
-    speed to 1 rpm at 80 rpm and 10 ms): pmax, its angle, IMEP (sensed pressure); fuel injected (diesel, and gas
-    admitted) and burned, fresh air trapped at closing, the air excess ratio of that air
-    over the fuel's stoichiometric need, the mass-mean temperature of the exhaust valve's
-    outflow and the heat lost to the walls (plant)."""
+    speed to 1 rpm at 80 rpm and 10 ms): pmax, its angle, IMEP (sensed pressure); fuel
+    injected (diesel, and gas admitted) and burned, fresh air trapped at closing, the air
+    excess ratio of that air over the fuel's stoichiometric need, the mass-mean temperature
+    of the exhaust valve's outflow and the heat lost to the walls (plant)."""
     fuel = c.last_fuel
     need = params.comb.afr[0] * (fuel[..., 0] + fuel[..., 1]) + params.comb.afr[1] * fuel[..., 2]
     lam = jnp.where(need > 0.0, c.last_air / jnp.where(need > 0.0, need, 1.0), jnp.nan)

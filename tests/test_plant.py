@@ -48,7 +48,10 @@ def test_closed_cylinder_conserves_mass_and_energy(params64, x62):
     """All restrictions shut, no heat: mass exact, U returns within 0.5 % after a revolution,
     and U + integral(p dV) stays constant within 0.5 % of U at any point."""
     params = adiabatic(replace(params64, port_cd_width=params64.port_cd_width * 0))
-    state = plant.init_state(params, crank_deg=90.0, speed_rpm=100.0)   # 600 steps per rev
+    # air only, at the receivers' standstill state, turned at 100 rpm (600 steps per rev):
+    # a running start's fired charge would lift the safety valve when a shut valve makes it
+    # compress its burned gas again
+    state = replace(plant.init_state(params, crank_deg=90.0), omega=jnp.asarray(100.0 * RPM))
     inputs = closed_valves(plant.nominal_inputs(x62, hold_speed=True, dtype="float64"))
     _, rec = run(params, state, inputs, 600, spec=x62)
     assert np.array_equal(rec.mass, np.broadcast_to(state.mass, rec.mass.shape))

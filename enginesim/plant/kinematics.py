@@ -17,10 +17,11 @@ def piston(params: PlantParams, phi):
     return piston_sc(params, jnp.sin(phi), jnp.cos(phi))
 
 
-def piston_sc(params: PlantParams, s, c):
-    """`piston` from the sine and cosine of the local crank angle."""
+def piston_sc(params: PlantParams, s, c, xp=jnp):
+    """`piston` from the sine and cosine of the local crank angle (`xp`: jnp, or numpy with
+    params' geometry as floats, `warmstart`)."""
     r, lam = params.crank_radius, params.rod_ratio
-    root = jnp.sqrt(1.0 - (lam * s) ** 2)
+    root = xp.sqrt(1.0 - (lam * s) ** 2)
     x = r * (1.0 - c) + r / lam * (1.0 - root)
     vol = params.clearance_volume + params.piston_area * x
     g = r * (s + lam * s * c / root)

@@ -116,6 +116,8 @@ class PlantParams:
     ev_close_rate: jnp.ndarray      # m/s
     ev_open_angle: jnp.ndarray      # rad after TDC, nominal command (a running start's state)
     trap_angle: jnp.ndarray         # rad after TDC: nominal closing, the valve seated (a running start's state)
+    soi_angle: jnp.ndarray          # rad after TDC: nominal start of main injection (a running start's state)
+    rated_fuel: jnp.ndarray         # kg per cylinder and cycle at rating (a running start's state)
     # start air
     sa_cda: jnp.ndarray             # effective area (m2)
     sa_p: jnp.ndarray
@@ -234,6 +236,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         ev_open_rate=lift / (ev.opening_time_ms / 1e3), ev_close_rate=lift / (ev.closing_time_ms / 1e3),
         ev_open_angle=ev.open_deg * DEG,
         trap_angle=(ev.close_deg + ev.closing_time_ms * 6e-3 * spec.engine.rated_speed_rpm) * DEG,
+        soi_angle=spec.combustion.injection_start_deg * DEG, rated_fuel=spec.rated_fuel_kg_per_cycle,
         sa_cda=sa.flow_coefficient * math.pi / 4 * (sa.valve_diameter_mm / 1e3) ** 2,
         sa_p=sa.supply_pressure_bar * BAR, sa_t=sa.supply_temperature_c + T0_C,
         kappa=k, gas_r=r_gas,

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 from .._pytree import pytree_dataclass
 from .feedback import channel_groups
@@ -12,11 +13,12 @@ from .gas import P_AMBIENT
 from .kinematics import piston
 from .params import RPM, PlantParams
 from .receivers import boundary
+from .thermo import charge_gas_constant
+from .warmstart import sealed_charge, steady_load, steady_fuel
 from .wallheat import reference
 from ..jaxmode import entry
 
 N_SOURCES = 3   # heat sources: main diesel, pilot diesel, gas
-INIT_KAPPA = 1.37   # estimate: air from 300 to 900 K, for the running start's trapped charge
 
 
 @pytree_dataclass
@@ -104,33 +106,71 @@ class PlantState:
 
 @entry
 def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float = 0.0,
-               gas: bool = False) -> PlantState:
-    """Cylinders filled with scavenge air at the receiver state for the starting load (a
-    running engine's closed cylinders with the air trapped at closing); rails
+               gas: bool = False, load_scale: float = 1.0) -> PlantState:
+    """Cylinders filled with scavenge air at the receiver state for the starting load; rails
     at their feed pressure from standstill, at their nominal pressure when running.
-    A running start (speed_rpm > 0) assumes the propeller-law load at that speed; `gas`
+    A running start (speed_rpm > 0) is the steady running on the propeller law at that
+    speed, scaled by `load_scale` (`warmstart`): the receivers at that point's indicated
+    load, the sealed cylinders with the charge of its steady cycle where they stand. `gas`
     starts with the GVU at its nominal pressure and fuel gas in the line."""
+    return init_states(params, [(crank_deg, speed_rpm, load_scale)], gas=gas)[0]
+
+
+@entry
+def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[PlantState]:
+    """`init_state` of each (crank_deg, speed_rpm, load_scale) in `initials`, the running
+    starts' sealed charges computed together (one pass for any number of them)."""
+    dt = params.dt_s.dtype
+    points = []
+    for crank_deg, speed_rpm, load_scale in initials:
+        running = speed_rpm > 0
+        load = jnp.asarray(steady_load(params, speed_rpm * RPM, load_scale) if running else 0.0, dt)
+        crank = jnp.asarray(math.radians(crank_deg % 360.0), dt)
+        fuel = steady_fuel(params, speed_rpm * RPM, load_scale) if running else 0.0
+        points.append((crank, jnp.asarray(speed_rpm * RPM, dt), load, boundary(params, load), fuel))
+    run = [i for i, (_, speed_rpm, _) in enumerate(initials) if speed_rpm > 0]
+    charges = {}
+    if run:
+        local = np.stack([np.asarray(jnp.mod(points[i][0] - params.tdc_angle, 2.0 * math.pi)) for i in run])
+        p_trap = np.asarray([[float(points[i][3][0])] for i in run])
+        t_trap = np.asarray([[float(points[i][3][1])] for i in run])
+        charge = sealed_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
+        charges = {i: tuple(x[j] for x in charge) for j, i in enumerate(run)}
+    return [_init_state(params, crank, omega, load, bound, charges.get(i), gas)
+            for i, (crank, omega, load, bound, _) in enumerate(points)]
+
+
+def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: bool) -> PlantState:
+    """One initial state; charge: the sealed cylinders' `warmstart.sealed_charge` of a
+    running start, or None."""
     dt = params.dt_s.dtype
     c = params.n_cyl
-    omega = jnp.asarray(speed_rpm * RPM, dt)
-    load = jnp.clip((omega / params.rated_omega) ** 3, 0.0, 1.1).astype(dt)
-    crank = jnp.asarray(math.radians(crank_deg % 360.0), dt)
-    p_scav, t_scav, p_exh, t_exh, _ = boundary(params, load)
+    running = charge is not None
+    p_scav, t_scav, p_exh, t_exh, _ = bound
     local = jnp.mod(crank - params.tdc_angle, 2.0 * math.pi)
     _, vol, _ = piston(params, local)
     mass = p_scav * vol / (params.gas_r * t_scav)
     temp = jnp.full((c,), t_scav, dt)
+    burned = jnp.zeros((c,), dt)
     zeros = jnp.zeros((c,), dt)
-    running = speed_rpm > 0
+    diesel = zeros
+    heat_rate = jnp.zeros((c, N_SOURCES), dt)
     if running:
-        # a running engine's cylinders between exhaust valve closing and opening hold the
-        # air trapped at closing, compressed or expanded isentropically (kappa of air,
-        # INIT_KAPPA): filled at the receiver state where they stand, the cylinders in
-        # compression would reach too little temperature to ignite their first injection
+        # the cylinders between exhaust valve closing and opening hold their steady cycle's
+        # charge: filled at the receiver state where they stand, the cylinders in compression
+        # would reach too little temperature to ignite, and those past their injection
+        # would give no work in the first revolution (a speed dip of about 1 %)
         _, v_trap, _ = piston(params, params.trap_angle)
         shut = (local >= params.trap_angle) | (local < params.ev_open_angle)
-        mass = jnp.where(shut, p_scav * v_trap / (params.gas_r * t_scav), mass)
-        temp = jnp.where(shut, t_scav * (v_trap / vol) ** (INIT_KAPPA - 1.0), temp)
+        m_s, t_s, b_s, d_s = charge
+        mass = jnp.where(shut, jnp.asarray(m_s, dt), mass)
+        temp = jnp.where(shut, jnp.asarray(t_s, dt), temp)
+        burned = jnp.where(shut, jnp.asarray(b_s, dt), burned)
+        # the fuel still to burn, with the main heat release's PT1 state that releases it
+        # all: its sum over the decaying steps is h0 dt (2 - alpha) / (2 alpha)
+        diesel = jnp.where(shut, jnp.asarray(d_s, dt), 0.0)
+        a = params.hr_alpha[0]
+        heat_rate = heat_rate.at[:, 0].set(diesel * params.lhvs[0] * 2.0 * a / ((2.0 - a) * params.dt_s))
         v_ref = jnp.where(shut, v_trap, vol)
     else:
         v_ref = vol
@@ -144,19 +184,20 @@ def init_state(params: PlantParams, *, crank_deg: float = 0.0, speed_rpm: float 
     zeros3 = jnp.zeros((c, N_SOURCES), dt)
     return PlantState(
         step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
-        mass=mass, temp=temp, ev_lift=zeros, heat_rate=zeros3, heat_w=zeros, wall_ref=wall_ref, load=load,
+        mass=mass, temp=temp, ev_lift=zeros, heat_rate=heat_rate, heat_w=zeros, wall_ref=wall_ref, load=load,
         rail_p=jnp.asarray(rail, dt), pilot_p=jnp.asarray(pilot, dt), relief=jnp.zeros((2,), dt),
         inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
         gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),
         gas_quality=jnp.asarray(1.0 if gas else 0.0, dt), gav_pos=zeros,
-        burned=zeros, diesel=zeros, fuel_gas=zeros, exh_comp=jnp.asarray([0.5 if running else 0.0, 0.0, 0.0], dt),
+        burned=burned, diesel=diesel, fuel_gas=zeros, exh_comp=jnp.asarray([0.5 if running else 0.0, 0.0, 0.0], dt),
         envelope=jnp.zeros((4,), dt), gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
         fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
         sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt), noise=jnp.zeros((n_s,), dt),
         fault_seg=jnp.asarray(0, jnp.int32),
         diag=jnp.zeros((params.n_act,), dt),
-        cycle=CycleEval(p_prev=mass * params.gas_r * temp / vol, work=zeros, pmax=zeros, pmax_angle=zeros,
-                        fuel=zeros3, heat=zeros3, burned=zeros, air=mass, e_in=zeros, e_out=zeros,
+        cycle=CycleEval(p_prev=mass * charge_gas_constant(params.thermo, mass, burned, diesel, zeros) * temp / vol,
+                        work=zeros, pmax=zeros, pmax_angle=zeros,
+                        fuel=zeros3, heat=zeros3, burned=zeros, air=mass - burned - diesel, e_in=zeros, e_out=zeros,
                         m_flow=zeros, m_start=mass, wall=zeros,
                         exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,

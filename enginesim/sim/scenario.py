@@ -242,12 +242,9 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     scen = plant.stack([plant.scenario_arrays.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
                                                    n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (building one is ~100 eager ops)
-    initial = {}
-    for s in scenarios:
-        key = (s.initial.crank_deg, s.initial.speed_rpm)
-        if key not in initial:
-            initial[key] = plant.init_state(params, crank_deg=key[0], speed_rpm=key[1])
-    state = plant.stack([initial[s.initial.crank_deg, s.initial.speed_rpm] for s in scenarios])
+    keys = list(dict.fromkeys((s.initial.crank_deg, s.initial.speed_rpm, s.load.scale) for s in scenarios))
+    initial = dict(zip(keys, plant.init_states(params, keys)))
+    state = plant.stack([initial[s.initial.crank_deg, s.initial.speed_rpm, s.load.scale] for s in scenarios])
     b, c = len(scenarios), spec.n_cyl
     t = np.full((b, n_commands), np.inf)
     values = {k: np.full((b, n_commands), np.nan) for k in COMMAND_FIELDS}

@@ -1,0 +1,104 @@
+"""A running start's state (docs/physics.md "Running starts"): the engine as it runs steadily
+on the propeller law at the starting speed, so that a scenario starting at speed does not
+first lose a revolution's combustion. Each sealed cylinder holds the charge its steady
+cycle has at that crank angle: the air trapped at closing, compressed and, past the start
+of injection, burned and expanded. The receivers' lagged load is the indicated load of
+that steady point. Computed once per initial condition, on the host in float64.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+
+from .fuel import LATE_RAD
+from .kinematics import piston_sc
+from .params import PlantParams
+from .thermo import energy, mixture
+
+WALL_SHARE = 0.07    # estimate: wall heat's share of the fuel energy (6-7 % measured on the propeller curve)
+BURN_DEG = 35.0      # estimate: the steady cycle's heat release, rectangular in crank angle from the SOI
+N_SUB = 120          # sub-steps from the trapping angle to the cylinder's angle (at most about 2 deg each)
+ITERATIONS = 2       # of each sub-step's energy balance
+GEOMETRY = ("crank_radius", "rod_ratio", "clearance_volume", "piston_area")   # what `piston_sc` reads
+
+
+def indicated_torque(params: PlantParams, omega: float, scale: float = 1.0) -> float:
+    """N m the engine's cylinders give in steady running at omega (rad/s) on the propeller
+    law scaled by `scale`: the load's torque plus friction's (`mechanics`)."""
+    w = abs(omega)
+    prop = scale * float(params.prop_k) * w * w
+    fric = float(params.fric_torque) + w * (float(params.fric_torque_lin) + w * float(params.fric_torque_quad))
+    return prop + fric
+
+
+def steady_load(params: PlantParams, omega: float, scale: float = 1.0) -> float:
+    """The receivers' lagged load (indicated power / rated power, `receivers.lag_load`) in
+    steady running at omega (rad/s), limited to the receivers' table."""
+    load = indicated_torque(params, omega, scale) * abs(omega) / float(params.rated_power)
+    return min(max(load, 0.0), float(np.max(np.asarray(params.rec_load))))
+
+
+def steady_fuel(params: PlantParams, omega: float, scale: float = 1.0) -> float:
+    """kg of diesel per cylinder and cycle in steady running at omega: the rated fuel scaled by
+    the indicated torque against the rated point's (an estimate: constant indicated efficiency)."""
+    rated = indicated_torque(params, float(params.rated_omega))
+    return float(params.rated_fuel) * indicated_torque(params, omega, scale) / rated
+
+
+def _overlap(a0, a1, b0, b1):
+    """Length of the overlap of the intervals [a0, a1] and [b0, b1] (elementwise)."""
+    return np.maximum(np.minimum(a1, b1) - np.maximum(a0, b0), 0.0)
+
+
+def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
+    """(mass kg, temperature K, burned gas kg, unburnt diesel kg), each shaped like `local`
+    (rad after TDC; any shape, e.g. (K, C) for K initial conditions), float64: the
+    cylinders at those local crank angles as the steady cycle has them. Air at p_trap and
+    t_trap (Pa, K) is trapped at `params.trap_angle`; then the closed cylinder's energy
+    changes by p dV and by the heat of fuel_kg of diesel released at a constant rate over
+    BURN_DEG from the nominal SOI (less WALL_SHARE for the walls), limited to the air
+    there. What of fuel_kg has not burned by the cylinder's angle is left unburnt, to burn
+    in the first steps (`state.init_states`); a cylinder less than `fuel.LATE_RAD` past the
+    SOI holds none, as its injection still starts (late) in the first step. p_trap, t_trap
+    and fuel_kg broadcast against `local` (e.g. (K, 1)). Meaningful for sealed cylinders
+    only (trap angle to exhaust opening). Elementwise +, -, x, / and sqrt only past the
+    sines and cosines, so an initial condition's charge has the same bits whatever else is
+    computed with it."""
+    th = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params.thermo)
+    local = np.asarray(local, np.float64)
+    trap = float(params.trap_angle)
+    two_pi = 2.0 * math.pi
+    end = np.where(local >= trap, local, local + two_pi)       # unwrapped: trap < end < 2 pi + EVO
+    frac = (np.arange(N_SUB + 1, dtype=np.float64) / N_SUB).reshape((-1,) + (1,) * local.ndim)
+    angles = trap + (end - trap) * frac                        # (N_SUB + 1, *local.shape)
+    geometry = SimpleNamespace(**{k: float(getattr(params, k)) for k in GEOMETRY})
+    vol = piston_sc(geometry, np.sin(angles), np.cos(angles), xp=np)[1]
+    soi = two_pi + float(params.soi_angle)
+    burn = math.radians(BURN_DEG)
+    afr = float(params.comb.afr[0])
+    heat = float(params.lhvs[0]) * (1.0 - WALL_SHARE)
+    air = np.asarray(p_trap, np.float64) * vol[0] / (float(th.r[0]) * np.asarray(t_trap, np.float64))
+    burned = np.zeros_like(air)
+    temp = np.broadcast_to(np.asarray(t_trap, np.float64), air.shape)
+    zero = np.zeros_like(air)
+    fuel_kg = np.where(end > soi + LATE_RAD, np.asarray(fuel_kg, np.float64), 0.0)
+    used = np.zeros_like(air)
+    for k in range(N_SUB):
+        fuel = np.minimum(fuel_kg * _overlap(angles[k], angles[k + 1], soi, soi + burn) / burn, air / afr)
+        after = (air - afr * fuel, burned + (1.0 + afr) * fuel, zero, zero)
+        mass = after[0] + after[1]
+        dv = vol[k + 1] - vol[k]
+        r0, _ = mixture(th, (air, burned, zero, zero), temp)
+        p0 = (air + burned) * r0 * temp / vol[k]
+        u0 = energy(th, (air, burned, zero, zero), temp) + fuel * heat
+        t1 = temp
+        for _ in range(ITERATIONS):   # the energy balance with the pressure at both ends (trapezoidal p dV)
+            r1, cv = mixture(th, after, t1)
+            target = u0 - 0.5 * (p0 + mass * r1 * t1 / vol[k + 1]) * dv
+            t1 = t1 + (target - energy(th, after, t1)) / (mass * cv)
+        air, burned, temp, used = after[0], after[1], t1, used + fuel
+    unburnt = np.maximum(fuel_kg - used, 0.0)
+    return air + burned + unburnt, temp, burned, unburnt

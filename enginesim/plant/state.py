@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -135,14 +136,16 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
         p_trap = np.asarray([[float(points[i][3][0])] for i in run])
         t_trap = np.asarray([[float(points[i][3][1])] for i in run])
         charge = sealed_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
-        charges = {i: tuple(x[j] for x in charge) for j, i in enumerate(run)}
+        th = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params.thermo)
+        r = charge_gas_constant(th, charge[0], charge[2], charge[3], 0.0)     # numpy: eager ops cost 0.1 ms each
+        charges = {i: tuple(x[j] for x in charge + (r,)) for j, i in enumerate(run)}
     return [_init_state(params, crank, omega, load, bound, charges.get(i), gas)
             for i, (crank, omega, load, bound, _) in enumerate(points)]
 
 
 def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: bool) -> PlantState:
     """One initial state; charge: the sealed cylinders' `warmstart.sealed_charge` of a
-    running start, or None."""
+    running start and the charge's gas constant, or None."""
     dt = params.dt_s.dtype
     c = params.n_cyl
     running = charge is not None
@@ -162,7 +165,7 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         # would give no work in the first revolution (a speed dip of about 1 %)
         _, v_trap, _ = piston(params, params.trap_angle)
         shut = (local >= params.trap_angle) | (local < params.ev_open_angle)
-        m_s, t_s, b_s, d_s = charge
+        m_s, t_s, b_s, d_s, r_s = charge
         mass = jnp.where(shut, jnp.asarray(m_s, dt), mass)
         temp = jnp.where(shut, jnp.asarray(t_s, dt), temp)
         burned = jnp.where(shut, jnp.asarray(b_s, dt), burned)
@@ -172,8 +175,10 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         a = params.hr_alpha[0]
         heat_rate = heat_rate.at[:, 0].set(diesel * params.lhvs[0] * 2.0 * a / ((2.0 - a) * params.dt_s))
         v_ref = jnp.where(shut, v_trap, vol)
+        r = jnp.where(shut, jnp.asarray(r_s, dt), params.gas_r)
     else:
         v_ref = vol
+        r = params.gas_r
     # the wall heat's motored pressure: from the air as filled, or as trapped at closing
     wall_ref = reference(params.wall, p_scav, v_ref, t_scav)
     rail = params.rail.nominal_p if running else params.rail.feed_p
@@ -195,7 +200,7 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt), noise=jnp.zeros((n_s,), dt),
         fault_seg=jnp.asarray(0, jnp.int32),
         diag=jnp.zeros((params.n_act,), dt),
-        cycle=CycleEval(p_prev=mass * charge_gas_constant(params.thermo, mass, burned, diesel, zeros) * temp / vol,
+        cycle=CycleEval(p_prev=mass * r * temp / vol,
                         work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, burned=zeros, air=mass - burned - diesel, e_in=zeros, e_out=zeros,
                         m_flow=zeros, m_start=mass, wall=zeros,

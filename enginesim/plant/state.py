@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -15,7 +14,7 @@ from .kinematics import piston
 from .params import RPM, PlantParams
 from .receivers import boundary
 from .thermo import charge_gas_constant
-from .warmstart import sealed_charge, steady_load, steady_fuel
+from .warmstart import host_thermo, sealed_charge, steady_fuel, steady_load
 from .wallheat import reference
 from ..jaxmode import entry
 
@@ -136,8 +135,8 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
         p_trap = np.asarray([[float(points[i][3][0])] for i in run])
         t_trap = np.asarray([[float(points[i][3][1])] for i in run])
         charge = sealed_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
-        th = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params.thermo)
-        r = charge_gas_constant(th, charge[0], charge[2], charge[3], 0.0)     # numpy: eager ops cost 0.1 ms each
+        # numpy: eager ops cost 0.1 ms each
+        r = charge_gas_constant(host_thermo(params), charge[0], charge[2], charge[3], 0.0)
         charges = {i: tuple(x[j] for x in charge + (r,)) for j, i in enumerate(run)}
     return [_init_state(params, crank, omega, load, bound, charges.get(i), gas)
             for i, (crank, omega, load, bound, _) in enumerate(points)]

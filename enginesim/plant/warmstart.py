@@ -48,6 +48,12 @@ def steady_fuel(params: PlantParams, omega: float, scale: float = 1.0) -> float:
     return float(params.rated_fuel) * indicated_torque(params, omega, scale) / rated
 
 
+def host_thermo(params: PlantParams):
+    """The species table (`thermo.Thermo`) as float64 numpy arrays, for the host's numpy
+    computations of a running start."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params.thermo)
+
+
 def _overlap(a0, a1, b0, b1):
     """Length of the overlap of the intervals [a0, a1] and [b0, b1] (elementwise)."""
     return np.maximum(np.minimum(a1, b1) - np.maximum(a0, b0), 0.0)
@@ -67,7 +73,7 @@ def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
     only (trap angle to exhaust opening). Elementwise +, -, x, / and sqrt only past the
     sines and cosines, so an initial condition's charge has the same bits whatever else is
     computed with it."""
-    th = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params.thermo)
+    th = host_thermo(params)
     local = np.asarray(local, np.float64)
     trap = float(params.trap_angle)
     two_pi = 2.0 * math.pi

@@ -1,4 +1,6 @@
 import os
+import shutil
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +10,7 @@ from hypothesis.database import DirectoryBasedExampleDatabase
 
 import enginesim as es
 from enginesim import plant
-from enginesim.execution.devices import configure_cpu_devices
+from enginesim.execution.devices import configure_cpu_devices, enable_compilation_cache
 
 # the tests call the plant's stages and steps directly, outside the package's public
 # functions (which switch JAX's 64-bit mode on for their own calls, `enginesim.jaxmode`),
@@ -29,12 +31,21 @@ PROFILE = os.environ.get("ENGINESIM_HYPOTHESIS_PROFILE", "ci")
 settings.load_profile(PROFILE)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def session_compilation_cache(tmp_path_factory):
-    """One persistent compilation cache for this session, shared by the pytest process (once
-    a test runs the CLI or a campaign in-process) and the CLI subprocesses the tests start;
-    not the user's ~/.cache."""
-    os.environ["ENGINESIM_CACHE_DIR"] = str(tmp_path_factory.mktemp("xla_cache"))
+def pytest_configure(config):
+    """One persistent compilation cache for the whole session, not the user's ~/.cache: made
+    by the first process (xdist's controller, before it starts the workers, which inherit
+    ENGINESIM_CACHE_DIR) and used from the start by every test process and every CLI
+    subprocess the tests start. Half of the suite's time was XLA compiling, much of it the
+    same programs again in the other worker and after each module's cache clear (below)."""
+    if "ENGINESIM_TEST_CACHE_OWNER" not in os.environ:
+        os.environ["ENGINESIM_TEST_CACHE_OWNER"] = str(os.getpid())
+        os.environ["ENGINESIM_CACHE_DIR"] = tempfile.mkdtemp(prefix="enginesim-test-xla-")
+    enable_compilation_cache()
+
+
+def pytest_unconfigure(config):
+    if os.environ.get("ENGINESIM_TEST_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["ENGINESIM_CACHE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -43,7 +54,7 @@ def release_compiled_programs():
     keeps about three memory mappings (its code); the whole suite in one process compiled
     enough of them to reach vm.max_map_count (65530), and XLA then segfaulted in the next
     compile (CI exit 139 in test_simulate, 20k+ mappings at a quarter of the suite).
-    Recompiles after a clear load from the session's persistent cache."""
+    Recompiles after a clear load from the session's persistent cache (pytest_configure)."""
     yield
     jax.clear_caches()
 

@@ -93,14 +93,29 @@ class GasProperties:
 
 
 @dataclass(frozen=True)
+class WiebeLaw:
+    """The diesel's heat release as a Wiebe function in crank angle (docs/physics.md "Heat
+    release laws"): from each injection's start, after ignition_delay_ms, the fuel injected
+    so far burns along x = 1 - exp(-shape_a (phi / duration_deg)^(form_m + 1))."""
+    shape_a: float = _num("", 0, 20, open_lo=True)             # 6.908: 99.9 % burned at duration_deg
+    form_m: float = _num("", 0, 5)                             # form factor: small = fast early release
+    duration_deg: float = _num("deg", 0, 180, open_lo=True)
+    ignition_delay_ms: float = _num("ms", 0, 50)
+
+
+@dataclass(frozen=True)
 class Combustion:
     lhv_diesel_mj_per_kg: float = _num("MJ/kg", 0, 100, open_lo=True)
+    # the diesel's heat release: "paper" (sec. "Fuel Injection": a rectangular rate through
+    # a PT1 of heat_release_lag_ms) or "wiebe" (the [combustion.wiebe] table)
+    heat_release_law: str = _num("", choices=("paper", "wiebe"))
     heat_release_lag_ms: float = _num("ms", 0, 200, open_lo=True)    # PT1 time constant
     injection_start_deg: float = _num("deg", -40, 40)    # nominal SOI, negative = before TDC
     rated_bsfc_g_per_kwh: float = _num("g/kWh", 100, 300)
     ignition_temperature_c: float = _num("degC", 100, 1500)    # below it injected diesel does not burn
     stoichiometric_air_fuel_ratio: float = _num("", 1, 40)      # kg air per kg diesel
     pmax_limit_bar: float = _num("bar", 20, 500)                # the engine's firing pressure limit
+    wiebe: WiebeLaw = None                                       # read where heat_release_law = "wiebe"
 
 
 @dataclass(frozen=True)
@@ -412,7 +427,10 @@ def _parse_table(where: str, table, cls):
     for f in dataclasses.fields(cls):
         key = f"{where}.{f.name}"
         if dataclasses.is_dataclass(hints[f.name]):
-            values[f.name] = _parse_table(key, table.get(f.name), hints[f.name])
+            # a sub-table with a default of None is optional (`_check_consistency` says when
+            # it is needed)
+            optional = f.default is None and f.name not in table
+            values[f.name] = None if optional else _parse_table(key, table.get(f.name), hints[f.name])
             continue
         if f.name not in table:
             raise ValueError(f"{key}: missing key")
@@ -474,6 +492,8 @@ def _check_consistency(s: EngineSpec) -> None:
     sv = s.safety_valve
     if sv.full_open_pressure_bar <= sv.opening_pressure_bar:
         raise ValueError("safety_valve.full_open_pressure_bar: must be above opening_pressure_bar")
+    if s.combustion.heat_release_law == "wiebe" and s.combustion.wiebe is None:
+        raise ValueError('[combustion.wiebe]: missing table (combustion.heat_release_law = "wiebe")')
     if sv.opening_pressure_bar <= s.combustion.pmax_limit_bar:
         raise ValueError("safety_valve.opening_pressure_bar: must be above combustion.pmax_limit_bar")
     sa = s.start_air

@@ -10,8 +10,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
-from .params import PlantParams
+from .._pytree import pytree_dataclass
+from .params import PlantParams, WiebeParams
 
 CLOSED_LIFT_M = 0.5e-3    # an exhaust valve lifted less than this counts as shut (leakage)
 
@@ -23,6 +25,54 @@ class Burn(NamedTuple):
     pilot: jnp.ndarray
     gas: jnp.ndarray
     air: jnp.ndarray
+
+
+@pytree_dataclass
+class WiebeState:
+    """The diesel's Wiebe burns in progress, (C, 2) each (main, pilot): kg injected since
+    the burn's start, kg the law has released of it, rad turned since the start, and kg
+    injected in the last step (a burn starts where an injection starts)."""
+    fuel: jnp.ndarray
+    released: jnp.ndarray
+    angle: jnp.ndarray
+    last: jnp.ndarray
+
+
+def wiebe_fraction(wp: WiebeParams, angle, omega):
+    """x = 1 - exp(-a u^(m+1)), u = (angle - omega delay) / duration, 0 before ignition."""
+    u = jnp.maximum(angle - omega * wp.delay, 0.0) / wp.duration
+    return 1.0 - jnp.exp(-wp.a * u ** wp.m1)
+
+
+def wiebe_demand(wp: WiebeParams, ws: WiebeState, fuel_kg, omega, dphi):
+    """The Wiebe law's demand in the step (C, 2) kg and the new WiebeState. A burn starts
+    where an injection starts (fuel now, none in the last step), taking over what the last
+    burn has not yet released; the fuel injected since burns along `wiebe_fraction` of the
+    crank angle turned. Once the curve has run out (x = 1 in the dtype) the burn's account
+    is cleared, so an injector stuck open releases its fuel as it comes, without ever
+    growing sums."""
+    start = (fuel_kg > 0.0) & (ws.last <= 0.0)
+    fuel = jnp.where(start, ws.fuel - ws.released, ws.fuel) + fuel_kg
+    released = jnp.where(start, 0.0, ws.released)
+    angle = jnp.where(start, 0.0, ws.angle) + dphi
+    x = wiebe_fraction(wp, angle, omega)
+    demand = jnp.maximum(fuel * x - released, 0.0)
+    spent = x >= 1.0
+    return demand, WiebeState(fuel=jnp.where(spent, 0.0, fuel), released=jnp.where(spent, 0.0, released + demand),
+                              angle=angle, last=fuel_kg)
+
+
+def wiebe_resume(wp: WiebeParams, fuel, unburnt, omega):
+    """(fuel, released, angle, last) of a running start's burn, numpy float64 like `fuel` (kg
+    injected in the cycle) and `unburnt` (kg of it still to burn): the angle where the law
+    has released fuel - unburnt. Where nothing is left to burn: all zero (no burn)."""
+    fuel = np.asarray(fuel, np.float64)
+    left = np.asarray(unburnt, np.float64) > 0.0
+    x = np.clip(1.0 - np.asarray(unburnt, np.float64) / np.where(left, fuel, 1.0), 0.0, 1.0 - 1e-12)
+    u = (-np.log1p(-x) / float(wp.a)) ** (1.0 / float(wp.m1))
+    angle = u * float(wp.duration) + omega * float(wp.delay)
+    return (np.where(left, fuel, 0.0), np.where(left, fuel * x, 0.0), np.where(left, angle, 0.0),
+            np.zeros_like(fuel))
 
 
 def closed(params: PlantParams, x, lift):

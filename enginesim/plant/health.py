@@ -20,7 +20,7 @@ from .step import prime, step
 # state fields by the pipeline stage that writes them (docs/design.md "The plant step")
 STAGES = (
     ("actuation", ("ev_lift", "gav_pos")),
-    ("fuel", ("rail_p", "pilot_p", "inj_elapsed", "pil_elapsed", "gas_p", "gas_quality", "heat_rate")),
+    ("fuel", ("rail_p", "pilot_p", "inj_elapsed", "pil_elapsed", "gas_p", "gas_quality", "heat_rate", "wiebe")),
     ("cylinders", ("mass", "temp", "burned", "diesel", "fuel_gas", "exh_comp", "heat_w")),
     ("mechanics", ("omega", "crank", "load")),
     ("feedback", ("fb_out",)),
@@ -46,7 +46,7 @@ def healthy(state: PlantState):
     scenario has stayed inside the physical envelope (`envelope.ratio`, the worst so far
     kept in the state). The sums propagate any NaN/inf, so a few reductions cover every
     field."""
-    total = sum(jnp.sum(getattr(state, f)) for _, fields in STAGES[:4] for f in fields)
+    total = sum(jnp.sum(x) for _, fields in STAGES[:4] for f in fields for x in jax.tree.leaves(getattr(state, f)))
     return (jnp.isfinite(total) & jnp.all(jnp.isfinite(state.sensed)) & jnp.all(state.mass > 0.0)
             & jnp.all(state.temp > 0.0) & (state.rail_p >= 0.0) & (state.pilot_p >= 0.0)
             & jnp.all(state.envelope <= 1.0))

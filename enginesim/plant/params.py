@@ -66,6 +66,17 @@ class GasParams:
 
 
 @pytree_dataclass
+class WiebeParams:
+    """The diesel's Wiebe heat release (main and pilot): x = 1 - exp(-a u^m1), u the crank
+    angle since the injection's start, less the ignition delay at the current speed, over
+    the duration."""
+    a: jnp.ndarray
+    m1: jnp.ndarray                 # form factor + 1
+    duration: jnp.ndarray           # rad
+    delay: jnp.ndarray              # s
+
+
+@pytree_dataclass
 class CombustionParams:
     """Per fuel (diesel, gas), (2,) each: ignition temperature (K) and stoichiometric air
     (kg per kg fuel); the premixed gas's rich flammability limit (lambda); the safety
@@ -158,6 +169,7 @@ class PlantParams:
     pilot_inj: InjectorParams | None
     gas: GasParams | None
     hr_alpha: jnp.ndarray           # (3,) per step, PT1 of main, pilot, gas heat release
+    wiebe: WiebeParams | None       # the diesel's Wiebe law; None: the paper's (its structure picks the program)
     lhvs: jnp.ndarray               # (3,) J/kg
     rated_omega: jnp.ndarray
     # control modules (0-based)
@@ -296,6 +308,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
             burn_angle=f(gas.burn_duration_deg * DEG)) if gas else None,
         hr_alpha=f(1.0 - np.exp(-dt_s / (np.array([cm.heat_release_lag_ms, pil.heat_release_lag_ms if pil else 1.0,
                                                    gas.heat_release_lag_ms if gas else 1.0]) / 1e3))),
+        wiebe=_wiebe(cm, f),
         lhvs=f([cm.lhv_diesel_mj_per_kg * 1e6, cm.lhv_diesel_mj_per_kg * 1e6,
                 (gas.lhv_mj_per_kg if gas else 0.0) * 1e6]),
         rated_omega=f(spec.engine.rated_speed_rpm * RPM),
@@ -307,6 +320,14 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         sensor_src=tuple(int(i) for i in src), sensor_min=f(lo - 0.25 * span), sensor_max=f(lo + 1.25 * span),
         valid_lo=f(lo - 0.0125 * span), valid_hi=f(lo + 1.03125 * span), p_cyl_sensor=tuple(int(i) for i in pcyl),
     )
+
+
+def _wiebe(cm, f) -> WiebeParams | None:
+    if cm.heat_release_law != "wiebe":
+        return None
+    w = cm.wiebe
+    return WiebeParams(a=f(w.shape_a), m1=f(w.form_m + 1.0), duration=f(w.duration_deg * DEG),
+                       delay=f(w.ignition_delay_ms / 1e3))
 
 
 def _combustion(spec: EngineSpec, f) -> CombustionParams:

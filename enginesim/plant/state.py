@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
+from .combustion import WiebeState, wiebe_resume
 from .feedback import channel_groups
 from .fuel import IDLE
 from .gas import P_AMBIENT
@@ -79,6 +80,7 @@ class PlantState:
     envelope: jnp.ndarray      # (4,) the worst of the envelope's ratios so far (health: all <= 1), `envelope.ratio`
     ev_lift: jnp.ndarray       # (C,) m
     heat_rate: jnp.ndarray     # (C, 3) W, PT1 states of the heat release law per source (the demand)
+    wiebe: WiebeState | None   # the diesel's Wiebe burns (combustion.WiebeState); None: the paper's law
     heat_w: jnp.ndarray        # (C,) W, heat released in the last step (what burned of the demand)
     wall_ref: jnp.ndarray      # (C, 2) the wall heat's reference where each cylinder last sealed (`wallheat.reference`)
     load: jnp.ndarray          # lagged indicated power / rated power
@@ -137,14 +139,14 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
         charge = sealed_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
         # numpy: eager ops cost 0.1 ms each
         r = charge_gas_constant(host_thermo(params), charge[0], charge[2], charge[3], 0.0)
-        charges = {i: tuple(x[j] for x in charge + (r,)) for j, i in enumerate(run)}
+        charges = {i: tuple(x[j] for x in charge + (r,)) + (points[i][4],) for j, i in enumerate(run)}
     return [_init_state(params, crank, omega, load, bound, charges.get(i), gas)
             for i, (crank, omega, load, bound, _) in enumerate(points)]
 
 
 def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: bool) -> PlantState:
     """One initial state; charge: the sealed cylinders' `warmstart.sealed_charge` of a
-    running start and the charge's gas constant, or None."""
+    running start, the charge's gas constant and the cycle's fuel per cylinder, or None."""
     dt = params.dt_s.dtype
     c = params.n_cyl
     running = charge is not None
@@ -156,6 +158,7 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
     burned = jnp.zeros((c,), dt)
     zeros = jnp.zeros((c,), dt)
     diesel = zeros
+    wiebe = None if params.wiebe is None else WiebeState(*(jnp.zeros((c, 2), dt),) * 4)
     heat_rate = jnp.zeros((c, N_SOURCES), dt)
     if running:
         # the cylinders between exhaust valve closing and opening hold their steady cycle's
@@ -164,7 +167,7 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         # would give no work in the first revolution (a speed dip of about 1 %)
         _, v_trap, _ = piston(params, params.trap_angle)
         shut = (local >= params.trap_angle) | (local < params.ev_open_angle)
-        m_s, t_s, b_s, d_s, r_s = charge
+        m_s, t_s, b_s, d_s, r_s, f_s = charge
         mass = jnp.where(shut, jnp.asarray(m_s, dt), mass)
         temp = jnp.where(shut, jnp.asarray(t_s, dt), temp)
         burned = jnp.where(shut, jnp.asarray(b_s, dt), burned)
@@ -173,6 +176,10 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         diesel = jnp.where(shut, jnp.asarray(d_s, dt), 0.0)
         a = params.hr_alpha[0]
         heat_rate = heat_rate.at[:, 0].set(diesel * params.lhvs[0] * 2.0 * a / ((2.0 - a) * params.dt_s))
+        if params.wiebe is not None:   # or the Wiebe burn, at the angle where it has released the rest
+            rest = np.where(np.asarray(shut), np.asarray(d_s, np.float64), 0.0)
+            w = wiebe_resume(params.wiebe, np.full(rest.shape, f_s), rest, float(omega))
+            wiebe = WiebeState(*(jnp.stack([jnp.asarray(x, dt), zeros], axis=1) for x in w))
         v_ref = jnp.where(shut, v_trap, vol)
         r = jnp.where(shut, jnp.asarray(r_s, dt), params.gas_r)
     else:
@@ -188,7 +195,7 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
     zeros3 = jnp.zeros((c, N_SOURCES), dt)
     return PlantState(
         step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
-        mass=mass, temp=temp, ev_lift=zeros, heat_rate=heat_rate, heat_w=zeros, wall_ref=wall_ref, load=load,
+        mass=mass, temp=temp, ev_lift=zeros, heat_rate=heat_rate, wiebe=wiebe, heat_w=zeros, wall_ref=wall_ref, load=load,
         rail_p=jnp.asarray(rail, dt), pilot_p=jnp.asarray(pilot, dt), relief=jnp.zeros((2,), dt),
         inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
         gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),

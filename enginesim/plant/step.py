@@ -114,6 +114,7 @@ class Burn(NamedTuple):
     sealed: tuple            # (sealed0, sealed1)
     kg: object
     heat_w: jnp.ndarray
+    wiebe: object            # combustion.WiebeState after the step, or None (the paper's law)
 
 
 class Cylinders(NamedTuple):
@@ -183,7 +184,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         wall_ref=wallheat.update_reference(params.wall, state.wall_ref, burn.sealed[1] & ~burn.sealed[0], cyl.p1,
                                            burn.pistons[1][1], cyl.temp1),
         envelope=jnp.maximum(state.envelope, cyl.worst),
-        ev_lift=act.lift1, heat_rate=burn.heat1, load=mech.load1, rail_p=fs.rail_p, pilot_p=fs.pilot_p,
+        ev_lift=act.lift1, heat_rate=burn.heat1, wiebe=burn.wiebe, load=mech.load1, rail_p=fs.rail_p, pilot_p=fs.pilot_p,
         relief=jnp.stack([fs.relief, fs.p_relief]),
         inj_elapsed=fs.inj_e, pil_elapsed=fs.pil_e, gas_p=fs.gas_p, gas_quality=fs.quality, gav_pos=act.gav1,
         gas_burn_total=fs.gas_burn[0], gas_burn_left=fs.gas_burn[1], gas_burn_start=fs.gas_burn[2],
@@ -243,12 +244,18 @@ def fuel_systems(params: PlantParams, state: PlantState, inputs: PlantInputs, ac
 
 def heat_release(params: PlantParams, state: PlantState, act, fs: Fuel, dphi, settle) -> Burn:
     """2b. The heat release law, rectangular rate through a PT1 per source (sec. "Fuel
-    Injection"), gives the demand; what burns of it: `combustion.burn`."""
+    Injection"), or for the diesel the engine file's Wiebe law (`combustion.wiebe_demand`),
+    gives the demand; what burns of it: `combustion.burn`."""
     dt = params.dt_s
     fuel_kg = jnp.stack([fs.main_kg, fs.pilot_kg, fs.gas_kg], axis=1)                    # (C, 3)
     heat1 = state.heat_rate + params.hr_alpha * (fuel_kg * params.lhvs / dt - state.heat_rate)
     # (an engine without gas has no gas LHV: its demand stays zero)
     demand = 0.5 * (state.heat_rate + heat1) * dt / jnp.where(params.lhvs > 0.0, params.lhvs, 1.0)
+    wiebe1 = state.wiebe
+    if params.wiebe is not None:       # the engine file's Wiebe law for the diesel (main, pilot)
+        d_w, wiebe1 = combustion.wiebe_demand(params.wiebe, state.wiebe, fuel_kg[:, :2], state.omega, dphi)
+        demand = jnp.concatenate([d_w, demand[:, 2:]], axis=1)
+        heat1 = jnp.concatenate([d_w * params.lhvs[:2] / dt, heat1[:, 2:]], axis=1)
     (x0, v0, g0), (x1, v1, g1) = settle((pistons_at(params, state.crank), pistons_at(params, state.crank + dphi)))
     injected = fs.main_kg + fs.pilot_kg
     masses0 = (jnp.maximum(state.mass - state.burned - state.diesel - state.fuel_gas, 0.0),
@@ -257,7 +264,8 @@ def heat_release(params: PlantParams, state: PlantState, act, fs: Fuel, dphi, se
     burn_kg = settle(combustion.burn(params, demand, masses0[0], state.diesel + injected, state.fuel_gas,
                                      state.temp, sealed0))
     heat_w = ((burn_kg.main + burn_kg.pilot) * params.lhvs[0] + burn_kg.gas * params.lhvs[2]) / dt
-    return Burn(heat1, ((x0, v0, g0), (x1, v1, g1)), injected, masses0, (sealed0, sealed1), burn_kg, heat_w)
+    return Burn(heat1, ((x0, v0, g0), (x1, v1, g1)), injected, masses0, (sealed0, sealed1), burn_kg, heat_w,
+                wiebe1)
 
 
 def wall_heat(params: PlantParams, state: PlantState, burn: Burn, settle):

@@ -1,7 +1,8 @@
 """The engine file's choice of heat release law for the diesel (docs/physics.md "Heat
 release laws"): the Wiebe function against a hand computation of its curve, its ignition
-delay, one burn per injection and an injector stuck open; the engine file's keys; and a
-Wiebe engine running at its rating under the reference ECS."""
+delay, one burn per injection and an injector stuck open; the engine file's keys; a
+Wiebe engine running at its rating under the reference ECS; the bundled engines on the
+paper's law."""
 import math
 import pathlib
 import re
@@ -118,23 +119,22 @@ def _rating(spec):
     return col("fuel_g"), col("burned_g"), col("pmax_bar"), col("pmax_deg")
 
 
-def test_the_bundled_wiebe_law_at_the_rating(x62):
-    """The x62df (Wiebe law) at 97 rpm under the reference ECS for 4 s: it holds its speed
-    within 1 %, every cycle's fuel burns (lambda about 2.4: burned 99-100.1 % of the
-    injected), and the burn lifts the firing pressure above the compression's: pmax
-    150-180 bar, 3-20 deg after TDC."""
-    assert x62.combustion.heat_release_law == "wiebe"
-    fuel, burned, pmax, ang = _rating(x62)
+def test_the_wiebe_law_at_the_rating(tmp_path):
+    """The x62df with heat_release_law = "wiebe" (its file's estimates) at 97 rpm under the
+    reference ECS for 4 s: it holds its speed within 1 %, every cycle's fuel burns (lambda
+    about 2.4: burned 99-100.1 % of the injected), and the burn lifts the firing pressure
+    above the compression's: pmax 150-180 bar, 3-20 deg after TDC."""
+    spec = es.load_engine(_engine_file(tmp_path, 'heat_release_law = "wiebe"'))
+    assert spec.combustion.wiebe.duration_deg == 35.0
+    fuel, burned, pmax, ang = _rating(spec)
     assert np.all((burned > 0.99 * fuel) & (burned < 1.001 * fuel))
     assert np.all((pmax > 150.0) & (pmax < 180.0)), pmax
     assert np.all((ang > 3.0) & (ang < 20.0)), ang
 
 
-def test_the_papers_law_stays_an_option(tmp_path):
-    """The same engine with heat_release_law = "paper" runs its rating as the paper's law
-    has it: pmax 145-175 bar, every cycle's fuel burned."""
-    spec = es.load_engine(_engine_file(tmp_path, 'heat_release_law = "paper"'))
-    assert spec.combustion.heat_release_law == "paper"
-    fuel, burned, pmax, _ = _rating(spec)
-    assert np.all((burned > 0.99 * fuel) & (burned < 1.001 * fuel))
-    assert np.all((pmax > 145.0) & (pmax < 175.0)), pmax
+def test_the_bundled_engines_keep_the_papers_law(x62, x92):
+    """The bundled engines run the paper's law (docs/physics.md "Heat release laws" says
+    why): the plant's program for them is the one before the choice existed (the golden
+    results reproduce it bit for bit)."""
+    assert x62.combustion.heat_release_law == x92.combustion.heat_release_law == "paper"
+    assert es.plant.make_params(x62).wiebe is None

@@ -140,13 +140,41 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
         # numpy: eager ops cost 0.1 ms each
         r = charge_gas_constant(host_thermo(params), charge[0], charge[2], charge[3], 0.0)
         charges = {i: tuple(x[j] for x in charge + (r,)) + (points[i][4],) for j, i in enumerate(run)}
-    return [_init_state(params, crank, omega, load, bound, charges.get(i), gas)
+    fixed = _fixed_leaves(params, gas)
+    return [_init_state(params, crank, omega, load, bound, charges.get(i), fixed)
             for i, (crank, omega, load, bound, _) in enumerate(points)]
 
 
-def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: bool) -> PlantState:
+def _fixed_leaves(params: PlantParams, gas: bool) -> dict:
+    """The leaves no initial condition changes, built once for all of them (an eager op
+    costs about 0.1 ms; per condition these were most of a batch's set-up). Keyed by field,
+    with "run"/"stand" variants where a running start differs."""
+    dt = params.dt_s.dtype
+    c = params.n_cyl
+    n_fb = len(channel_groups(c))
+    n_s = len(params.sensor_names)
+    pr = params.pilot_rail
+    zero_s = jnp.zeros((n_s,), dt)
+    return dict(
+        zeros=jnp.zeros((c,), dt), zeros3=jnp.zeros((c, N_SOURCES), dt), count=jnp.asarray(0, jnp.int32),
+        wiebe=None if params.wiebe is None else WiebeState(*(jnp.zeros((c, 2), dt),) * 4),
+        rail_run=jnp.asarray(params.rail.nominal_p, dt), rail_stand=jnp.asarray(params.rail.feed_p, dt),
+        pilot_run=jnp.asarray(pr.nominal_p if pr is not None else 0.0, dt),
+        pilot_stand=jnp.asarray(pr.feed_p if pr is not None else 0.0, dt),
+        relief=jnp.zeros((2,), dt),
+        inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
+        gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),
+        gas_quality=jnp.asarray(1.0 if gas else 0.0, dt),
+        exh_run=jnp.asarray([0.5, 0.0, 0.0], dt), exh_stand=jnp.asarray([0.0, 0.0, 0.0], dt),
+        envelope=jnp.zeros((4,), dt), fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
+        sensed=zero_s, valid=jnp.ones((n_s,), dt), diag=jnp.zeros((params.n_act,), dt),
+        cycles=jnp.full((c,), -1, jnp.int32), last_step=jnp.zeros((c,), jnp.int32))
+
+
+def _init_state(params: PlantParams, crank, omega, load, bound, charge, k: dict) -> PlantState:
     """One initial state; charge: the sealed cylinders' `warmstart.sealed_charge` of a
-    running start, the charge's gas constant and the cycle's fuel per cylinder, or None."""
+    running start, the charge's gas constant and the cycle's fuel per cylinder, or None;
+    k: `_fixed_leaves`."""
     dt = params.dt_s.dtype
     c = params.n_cyl
     running = charge is not None
@@ -155,11 +183,11 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
     _, vol, _ = piston(params, local)
     mass = p_scav * vol / (params.gas_r * t_scav)
     temp = jnp.full((c,), t_scav, dt)
-    burned = jnp.zeros((c,), dt)
-    zeros = jnp.zeros((c,), dt)
+    zeros, zeros3 = k["zeros"], k["zeros3"]
+    burned = zeros
     diesel = zeros
-    wiebe = None if params.wiebe is None else WiebeState(*(jnp.zeros((c, 2), dt),) * 4)
-    heat_rate = jnp.zeros((c, N_SOURCES), dt)
+    wiebe = k["wiebe"]
+    heat_rate = zeros3
     if running:
         # the cylinders between exhaust valve closing and opening hold their steady cycle's
         # charge: filled at the receiver state where they stand, the cylinders in compression
@@ -187,25 +215,16 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
         r = params.gas_r
     # the wall heat's motored pressure: from the air as filled, or as trapped at closing
     wall_ref = reference(params.wall, p_scav, v_ref, t_scav)
-    rail = params.rail.nominal_p if running else params.rail.feed_p
-    pr = params.pilot_rail
-    pilot = (pr.nominal_p if running else pr.feed_p) if pr is not None else jnp.asarray(0.0, dt)
-    n_fb = len(channel_groups(c))
-    n_s = len(params.sensor_names)
-    zeros3 = jnp.zeros((c, N_SOURCES), dt)
+    mode = "run" if running else "stand"
     return PlantState(
-        step=jnp.asarray(0, jnp.int32), rev=jnp.asarray(0, jnp.int32), crank=crank, omega=omega,
+        step=k["count"], rev=k["count"], crank=crank, omega=omega,
         mass=mass, temp=temp, ev_lift=zeros, heat_rate=heat_rate, wiebe=wiebe, heat_w=zeros, wall_ref=wall_ref, load=load,
-        rail_p=jnp.asarray(rail, dt), pilot_p=jnp.asarray(pilot, dt), relief=jnp.zeros((2,), dt),
-        inj_elapsed=jnp.full((c, params.n_inj), IDLE, dt), pil_elapsed=jnp.full((c, params.n_pilot), IDLE, dt),
-        gas_p=jnp.asarray(params.gas.nominal_p if gas and params.gas is not None else P_AMBIENT, dt),
-        gas_quality=jnp.asarray(1.0 if gas else 0.0, dt), gav_pos=zeros,
-        burned=burned, diesel=diesel, fuel_gas=zeros, exh_comp=jnp.asarray([0.5 if running else 0.0, 0.0, 0.0], dt),
-        envelope=jnp.zeros((4,), dt), gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
-        fb_ring=jnp.zeros((params.ring, n_fb), dt), fb_out=jnp.zeros((n_fb,), dt),
-        sensed=jnp.zeros((n_s,), dt), valid=jnp.ones((n_s,), dt), held=jnp.zeros((n_s,), dt), noise=jnp.zeros((n_s,), dt),
-        fault_seg=jnp.asarray(0, jnp.int32),
-        diag=jnp.zeros((params.n_act,), dt),
+        rail_p=k["rail_" + mode], pilot_p=k["pilot_" + mode], relief=k["relief"],
+        inj_elapsed=k["inj_elapsed"], pil_elapsed=k["pil_elapsed"], gas_p=k["gas_p"], gas_quality=k["gas_quality"],
+        gav_pos=zeros, burned=burned, diesel=diesel, fuel_gas=zeros, exh_comp=k["exh_" + mode],
+        envelope=k["envelope"], gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
+        fb_ring=k["fb_ring"], fb_out=k["fb_out"], sensed=k["sensed"], valid=k["valid"], held=k["sensed"],
+        noise=k["sensed"], fault_seg=k["count"], diag=k["diag"],
         cycle=CycleEval(p_prev=mass * r * temp / vol,
                         work=zeros, pmax=zeros, pmax_angle=zeros,
                         fuel=zeros3, heat=zeros3, burned=zeros, air=mass - burned - diesel, e_in=zeros, e_out=zeros,
@@ -213,6 +232,6 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, gas: boo
                         exh_mt=zeros, exh_m=zeros, last_imep=zeros,
                         last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
                         last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_wall=zeros,
-                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=jnp.full((c,), -1, jnp.int32),
-                        last_step=jnp.zeros((c,), jnp.int32)),
+                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=k["cycles"],
+                        last_step=k["last_step"]),
     )

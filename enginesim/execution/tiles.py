@@ -53,11 +53,15 @@ def opaque_scan(f, carry, n: int):
     body for every n. XLA inlines a loop of one trip into the loop around it and fuses its
     body with what surrounds it there, which moved float32 results by rounding: a record
     of one ECS period (100 Hz records) gave other cycles than a record of several."""
-    ys = jax.eval_shape(lambda c: f(c, None)[1], carry)
+    # traced once, for the shapes and the body alike (jit keeps the trace; inline splices it
+    # into the loop, so the program is op for op the one of two traces): traced twice per
+    # level, a fused chunk traced its ECS period four times
+    fj = jax.jit(f, inline=True)
+    ys = jax.eval_shape(fj, carry, None)[1]
     ys = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape, s.dtype), ys)
 
     def body(i, cy):
-        c, y = f(cy[0], None)
+        c, y = fj(cy[0], None)
         return c, jax.tree.map(lambda a, b: lax.dynamic_update_index_in_dim(a, b, i, 0), cy[1], y)
     return lax.fori_loop(0, lax.optimization_barrier(jnp.int32(n)), body, (carry, ys))
 

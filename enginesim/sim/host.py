@@ -10,11 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-from .commands import CommandFrame
 from ..execution import Bundle, Packer, by_tiles, placement, replicated, shard
 from .host_adapter import HostAdapter
 from .records import plant_frame
-from .period import flag_commands, period, period_outputs, primed, ring_saved
+from .period import flag_commands, output_shapes, period, primed, ring_saved
 from .calls import sample, status_of
 
 
@@ -78,9 +77,7 @@ def host_loop(run, params, controller, ctrl, rows, plant_carry, cycles, take, ba
     template_np = jax.tree.map(np.asarray, template_b)
     load_np = np.asarray(load)
     fdt = np.dtype(params.dt_s.dtype)
-    cmd = CommandFrame.of(template_np).merge(template_np, template_np, load_np, xp=np)
-    shape_x, frame_like = period_outputs.eval_shape(params, scen, table, plant_carry, cmd, win_start,
-                                                     n_ecs=n_ecs, layout=layout)
+    shape_x, frame_like = output_shapes(params, scen, table, plant_carry[0])
     b = load_np.shape[0]
     out_like = {"x": shape_x, "frame": frame_like,
                 "relief_open": jax.ShapeDtypeStruct((b, 2), bool), "failed": jax.ShapeDtypeStruct((b,), bool)}

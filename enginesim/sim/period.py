@@ -175,13 +175,15 @@ def primed(params, scen, plant_carry):
 
 
 
-@partial(jax.jit, static_argnames=("n_ecs", "layout"))
-def period_outputs(params, scen, table, plant_carry, cmd, win_start, n_ecs, layout):
-    """The controller inputs and the plant record after a period: host mode packs them, and
-    takes their shapes from this function's `eval_shape`, whose trace jit keeps (so a
-    host-mode call does not trace the period again)."""
-    pc, x, _, _ = period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start)
-    return x, jax.vmap(lambda s: plant_frame(params, s))(pc[0])
+def output_shapes(params, scen, table, state):
+    """The shapes and dtypes of a period's controller inputs and plant record (host mode
+    packs them), from the batch's state: a period keeps its state's shapes, so they need
+    no trace of the period (which took about 3 s of every host-mode program's trace)."""
+    def outputs(state):
+        t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
+        x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
+        return x, jax.vmap(lambda s: plant_frame(params, s))(state)
+    return jax.eval_shape(outputs, state)
 
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -126,10 +127,10 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
     points = []
     for crank_deg, speed_rpm, load_scale in initials:
         running = speed_rpm > 0
-        load = jnp.asarray(steady_load(params, speed_rpm * RPM, load_scale) if running else 0.0, dt)
-        crank = jnp.asarray(math.radians(crank_deg % 360.0), dt)
+        load = np.asarray(steady_load(params, speed_rpm * RPM, load_scale) if running else 0.0, dt)
+        crank = np.asarray(math.radians(crank_deg % 360.0), dt)
         fuel = steady_fuel(params, speed_rpm * RPM, load_scale) if running else 0.0
-        points.append((crank, jnp.asarray(speed_rpm * RPM, dt), load, boundary(params, load), fuel))
+        points.append((crank, np.asarray(speed_rpm * RPM, dt), load, _boundary(params, load), fuel))
     run = [i for i, (_, speed_rpm, _) in enumerate(initials) if speed_rpm > 0]
     charges = {}
     if run:
@@ -143,6 +144,11 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
     fixed = _fixed_leaves(params, gas)
     return [_init_state(params, crank, omega, load, bound, charges.get(i), fixed)
             for i, (crank, omega, load, bound, _) in enumerate(points)]
+
+
+# one compiled dispatch per initial condition instead of an eager op each (~0.1 ms apiece):
+# the same program for every condition, so a condition's bits do not depend on its batch
+_boundary = jax.jit(boundary)
 
 
 def _fixed_leaves(params: PlantParams, gas: bool) -> dict:
@@ -176,62 +182,81 @@ def _init_state(params: PlantParams, crank, omega, load, bound, charge, k: dict)
     running start, the charge's gas constant and the cycle's fuel per cylinder, or None;
     k: `_fixed_leaves`."""
     dt = params.dt_s.dtype
-    c = params.n_cyl
     running = charge is not None
+    sealed = None if not running else tuple(np.asarray(x, dt) for x in charge[:5])
+    v = _condition_leaves(params, crank, bound, sealed)
+    wiebe = k["wiebe"]
+    if running and params.wiebe is not None:
+        # the Wiebe burn, at the angle where it has released the rest of the sealed charge's fuel
+        rest = np.where(np.asarray(v["shut"]), np.asarray(charge[3], np.float64), 0.0)
+        w = wiebe_resume(params.wiebe, np.full(rest.shape, charge[5]), rest, float(omega))
+        wiebe = WiebeState(*(jnp.stack([jnp.asarray(x, dt), k["zeros"]], axis=1) for x in w))
+    zeros, zeros3 = k["zeros"], k["zeros3"]
+    mode = "run" if running else "stand"
+    mass = v["mass"]
+    return PlantState(
+        step=k["count"], rev=k["count"], crank=jnp.asarray(crank), omega=jnp.asarray(omega),
+        mass=mass, temp=v["temp"], ev_lift=zeros, heat_rate=v["heat_rate"], wiebe=wiebe, heat_w=zeros,
+        wall_ref=v["wall_ref"], load=jnp.asarray(load),
+        rail_p=k["rail_" + mode], pilot_p=k["pilot_" + mode], relief=k["relief"],
+        inj_elapsed=k["inj_elapsed"], pil_elapsed=k["pil_elapsed"], gas_p=k["gas_p"], gas_quality=k["gas_quality"],
+        gav_pos=zeros, burned=v["burned"], diesel=v["diesel"], fuel_gas=zeros, exh_comp=k["exh_" + mode],
+        envelope=k["envelope"], gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
+        fb_ring=k["fb_ring"], fb_out=k["fb_out"], sensed=k["sensed"], valid=k["valid"], held=k["sensed"],
+        noise=k["sensed"], fault_seg=k["count"], diag=k["diag"],
+        cycle=CycleEval(p_prev=v["p_prev"],
+                        work=zeros, pmax=zeros, pmax_angle=zeros,
+                        fuel=zeros3, heat=zeros3, burned=zeros, air=v["air"], e_in=zeros, e_out=zeros,
+                        m_flow=zeros, m_start=mass, wall=zeros,
+                        exh_mt=zeros, exh_m=zeros, last_imep=zeros,
+                        last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
+                        last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_wall=zeros,
+                        last_mass_err=zeros, last_exh_t=v["last_exh_t"], cycles=k["cycles"],
+                        last_step=k["last_step"]),
+    )
+
+
+@jax.jit
+def _condition_leaves(params: PlantParams, crank, bound, sealed) -> dict:
+    """The leaves of an initial state that its condition sets, as one compiled program
+    (`_boundary`'s reason): crank (rad), bound the receivers' `boundary` there, sealed the
+    sealed cylinders' (mass, temperature, burned, diesel, gas constant) of a running start
+    in the state's dtype, or None (standstill)."""
+    dt = params.dt_s.dtype
+    c = params.n_cyl
     p_scav, t_scav, p_exh, t_exh, _ = bound
     local = jnp.mod(crank - params.tdc_angle, 2.0 * math.pi)
     _, vol, _ = piston(params, local)
     mass = p_scav * vol / (params.gas_r * t_scav)
     temp = jnp.full((c,), t_scav, dt)
-    zeros, zeros3 = k["zeros"], k["zeros3"]
+    zeros = jnp.zeros((c,), dt)
     burned = zeros
     diesel = zeros
-    wiebe = k["wiebe"]
-    heat_rate = zeros3
-    if running:
+    heat_rate = jnp.zeros((c, N_SOURCES), dt)
+    shut = jnp.zeros((c,), bool)
+    if sealed is not None:
         # the cylinders between exhaust valve closing and opening hold their steady cycle's
         # charge: filled at the receiver state where they stand, the cylinders in compression
         # would reach too little temperature to ignite, and those past their injection
         # would give no work in the first revolution (a speed dip of about 1 %)
         _, v_trap, _ = piston(params, params.trap_angle)
         shut = (local >= params.trap_angle) | (local < params.ev_open_angle)
-        m_s, t_s, b_s, d_s, r_s, f_s = charge
-        mass = jnp.where(shut, jnp.asarray(m_s, dt), mass)
-        temp = jnp.where(shut, jnp.asarray(t_s, dt), temp)
-        burned = jnp.where(shut, jnp.asarray(b_s, dt), burned)
+        m_s, t_s, b_s, d_s, r_s = sealed
+        mass = jnp.where(shut, m_s, mass)
+        temp = jnp.where(shut, t_s, temp)
+        burned = jnp.where(shut, b_s, burned)
         # the fuel still to burn, with the main heat release's PT1 state that releases it
         # all: its sum over the decaying steps is h0 dt (2 - alpha) / (2 alpha)
-        diesel = jnp.where(shut, jnp.asarray(d_s, dt), 0.0)
+        diesel = jnp.where(shut, d_s, 0.0)
         a = params.hr_alpha[0]
         heat_rate = heat_rate.at[:, 0].set(diesel * params.lhvs[0] * 2.0 * a / ((2.0 - a) * params.dt_s))
-        if params.wiebe is not None:   # or the Wiebe burn, at the angle where it has released the rest
-            rest = np.where(np.asarray(shut), np.asarray(d_s, np.float64), 0.0)
-            w = wiebe_resume(params.wiebe, np.full(rest.shape, f_s), rest, float(omega))
-            wiebe = WiebeState(*(jnp.stack([jnp.asarray(x, dt), zeros], axis=1) for x in w))
         v_ref = jnp.where(shut, v_trap, vol)
-        r = jnp.where(shut, jnp.asarray(r_s, dt), params.gas_r)
+        r = jnp.where(shut, r_s, params.gas_r)
     else:
         v_ref = vol
         r = params.gas_r
     # the wall heat's motored pressure: from the air as filled, or as trapped at closing
     wall_ref = reference(params.wall, p_scav, v_ref, t_scav)
-    mode = "run" if running else "stand"
-    return PlantState(
-        step=k["count"], rev=k["count"], crank=crank, omega=omega,
-        mass=mass, temp=temp, ev_lift=zeros, heat_rate=heat_rate, wiebe=wiebe, heat_w=zeros, wall_ref=wall_ref, load=load,
-        rail_p=k["rail_" + mode], pilot_p=k["pilot_" + mode], relief=k["relief"],
-        inj_elapsed=k["inj_elapsed"], pil_elapsed=k["pil_elapsed"], gas_p=k["gas_p"], gas_quality=k["gas_quality"],
-        gav_pos=zeros, burned=burned, diesel=diesel, fuel_gas=zeros, exh_comp=k["exh_" + mode],
-        envelope=k["envelope"], gas_burn_total=zeros, gas_burn_left=zeros, gas_burn_start=zeros,
-        fb_ring=k["fb_ring"], fb_out=k["fb_out"], sensed=k["sensed"], valid=k["valid"], held=k["sensed"],
-        noise=k["sensed"], fault_seg=k["count"], diag=k["diag"],
-        cycle=CycleEval(p_prev=mass * r * temp / vol,
-                        work=zeros, pmax=zeros, pmax_angle=zeros,
-                        fuel=zeros3, heat=zeros3, burned=zeros, air=mass - burned - diesel, e_in=zeros, e_out=zeros,
-                        m_flow=zeros, m_start=mass, wall=zeros,
-                        exh_mt=zeros, exh_m=zeros, last_imep=zeros,
-                        last_pmax=zeros, last_pmax_angle=zeros, last_fuel=zeros3, last_heat=zeros3,
-                        last_burned=zeros, last_air=zeros, last_e_in=zeros, last_e_out=zeros, last_wall=zeros,
-                        last_mass_err=zeros, last_exh_t=jnp.full((c,), t_exh, dt), cycles=k["cycles"],
-                        last_step=k["last_step"]),
-    )
+    return dict(mass=mass, temp=temp, burned=burned, diesel=diesel, heat_rate=heat_rate, wall_ref=wall_ref,
+                shut=shut, p_prev=mass * r * temp / vol, air=mass - burned - diesel,
+                last_exh_t=jnp.full((c,), t_exh, dt))

@@ -241,7 +241,7 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     base = plant.scenario_params(spec, params)
     scen = plant.stack([plant.scenario_arrays.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
                                                    n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
-    # one initial state per distinct initial condition (building one is ~100 eager ops)
+    # one initial state per distinct initial condition (two compiled dispatches each, `plant.init_states`)
     keys = list(dict.fromkeys((s.initial.crank_deg, s.initial.speed_rpm, s.load.scale) for s in scenarios))
     initial = dict(zip(keys, plant.init_states(params, keys)))
     state = plant.stack([initial[s.initial.crank_deg, s.initial.speed_rpm, s.load.scale] for s in scenarios])

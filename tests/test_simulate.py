@@ -62,6 +62,31 @@ def test_host_mode_equals_fused_mode(fused):
     assert np.allclose(ca.p_cyl_bar_1, cb.p_cyl_bar_1, rtol=1e-3, atol=0.05)
 
 
+@pytest.mark.parametrize("mode", ["fused", "host"])
+def test_a_program_traces_its_period_once(fused, mode, monkeypatch):
+    """Tracing a run's program traces the ECS period (the plant step and all) once: the
+    fused chunk's two nested loops traced it four times (their shape queries traced their
+    bodies again), host mode twice (its outputs' shapes from a trace of the period). The
+    in-memory caches are cleared so the program is traced anew; the results are the
+    fixture's, bit for bit (the compiled program comes from the session's cache)."""
+    import enginesim.sim.fused as fused_mod
+    import enginesim.sim.host as host_mod
+    import enginesim.sim.period as period_mod
+    calls = []
+    period = period_mod.period
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return period(*args, **kwargs)
+    for module in (fused_mod, host_mod, period_mod):     # wherever a caller finds it
+        monkeypatch.setattr(module, "period", counted)
+    jax.clear_caches()
+    res = es.simulate("x62df", mixed(), mode=mode, windows=[WIN])
+    assert len(calls) == 1
+    if mode == "fused":
+        pd.testing.assert_frame_equal(res.timeseries(), fused.timeseries())
+
+
 def test_mixed_fault_batch_equals_one_by_one(fused):
     """Each scenario of the mixed batch run alone gives the same records, bit for bit
     (the driver runs at least two rows per device, so both are vector code). Alone in

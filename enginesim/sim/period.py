@@ -147,7 +147,7 @@ def period(params, scen, table, plant_carry, cmd, n_ecs, layout, win_start, save
         new_bufs.append(buf.at[rows, idx].set(jnp.swapaxes(y, 0, 1), mode="drop"))
     t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
     cyc = _record_cycles(params, cyc, state0.cycle, state.cycle, ok)
-    x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
+    x = batch_inputs(params, scen, table, state, t)
     # relief flags per step (n_ecs, B, 2) -> (B, 2)
     return (state, hl, tuple(new_bufs), cyc), x, jnp.any(relief, axis=0), t
 
@@ -175,14 +175,18 @@ def primed(params, scen, plant_carry):
 
 
 
+def batch_inputs(params, scen, table, state, t):
+    """The controller inputs of every row (`records.controller_inputs`) at time t (s)."""
+    return jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
+
+
 def output_shapes(params, scen, table, state):
     """The shapes and dtypes of a period's controller inputs and plant record (host mode
     packs them), from the batch's state: a period keeps its state's shapes, so they need
     no trace of the period (which took about 3 s of every host-mode program's trace)."""
     def outputs(state):
         t = state.step[0].astype(params.dt_s.dtype) * params.dt_s
-        x = jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, t))(state, scen, table)
-        return x, jax.vmap(lambda s: plant_frame(params, s))(state)
+        return batch_inputs(params, scen, table, state, t), jax.vmap(lambda s: plant_frame(params, s))(state)
     return jax.eval_shape(outputs, state)
 
 

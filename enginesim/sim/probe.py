@@ -13,7 +13,8 @@ from ..catalog import load_engine
 from .commands import CommandFrame
 from ..ecs import ReferenceECS
 from ..ecs.protocol import check_protocol, is_fusable
-from .records import CYCLE_VALUES, command_frame, controller_inputs, plant_frame
+from .period import output_shapes
+from .records import CYCLE_VALUES, command_frame, plant_frame
 from .results import column_names, timeseries_columns
 from .schema import RAILS
 from .scenario import Scenario, make_batch
@@ -81,8 +82,7 @@ def example_sensors(spec: EngineSpec, params, b: int = 2) -> dict:
     sensor valid, no remote command yet, the bus up and every control module alive."""
     batch = make_batch(spec, params, [Scenario(name="probe", duration_s=1.0)])
     table = batch.command_table(params.dt_s.dtype)
-    x = jax.eval_shape(jax.vmap(lambda s, sc, tb: controller_inputs(params, sc, tb, s, 0.0)),
-                       batch.state, batch.scen, table)
+    x, _ = output_shapes(params, batch.scen, table, batch.state)
     out = {k: np.zeros((b, *v.shape[1:]), v.dtype) for k, v in x.items()}
     out["valid"][:] = 1
     for k in out:

@@ -306,12 +306,14 @@ class AirPath:
     ambient_t_c: float = _num("degC", -40, 60)
     scavenge_volume_m3: float = _num("m3", 0, 1_000, open_lo=True)
     # compressor: speed lines (p_ratio - 1) = (rated - 1) n^2 (1 + slope (1 - phi)), n the
-    # rotor speed / rated, phi the flow / (rated flow x n); efficiency peak (1 - drop (phi - 1)^2)
+    # rotor speed / rated, phi the flow / (rated flow x n); efficiency
+    # peak (1 - drop (phi - 1)^2 - speed_drop (1 - n)^2): lower off the design flow and on low speed lines
     compressor_pressure_ratio: float = _num("", 1, 8, open_lo=True)      # at rated speed and flow
     compressor_flow_kg_s: float = _num("kg/s", 0, 1_000, open_lo=True)
     compressor_slope: float = _num("", 0, 20, open_lo=True)
     compressor_efficiency: float = _num("", 0, 1, open_lo=True)
     compressor_efficiency_drop: float = _num("", 0, 10)
+    compressor_efficiency_speed_drop: float = _num("", 0, 10)
     rotor_rated_rpm: float = _num("rpm", 0, 100_000, open_lo=True)
     rotor_inertia_kg_m2: float = _num("kg m2", 0, 1_000, open_lo=True)
     # turbine: a nozzle of the effective area (its flow parameter) to the back pressure

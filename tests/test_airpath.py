@@ -60,8 +60,9 @@ def test_compressor_speed_lines(ap64):
     """At rated rotor speed and the rated pressure ratio: the rated flow at the peak
     efficiency, its outlet at T2 = T1 (1 + (pr^((k-1)/k) - 1) / eta) and its power
     mdot (h(T2) - h(T1)) within 1 % of air's tabulated enthalpies (the c_p fits' accuracy); at half
-    speed and a quarter of the rated rise, half the rated flow; along a speed line the
-    flow falls as the delivery pressure rises."""
+    speed and a quarter of the rated rise, half the rated flow (phi = 1) at the peak
+    efficiency less speed_drop (1 - 0.5)^2, read off its outlet temperature; along a speed
+    line the flow falls as the delivery pressure rises."""
     p, ap = ap64, ap64.air
     w, pa = float(ap.omega_rated), float(ap.p_amb)
     pr = float(ap.pr_rated)
@@ -76,8 +77,12 @@ def test_compressor_speed_lines(ap64):
     dh = (np.interp(want_t2, tab_t, tab_h) - np.interp(t1, tab_t, tab_h)) * 1e3
     assert 460.0 < want_t2 < 490.0
     assert float(power) == pytest.approx(float(flow) * dh, rel=1e-2)     # the c_p fits: within 1 %
-    half = airpath.compressor(ap, p.thermo, jnp.asarray(0.5 * w), jnp.asarray((1.0 + 0.25 * (pr - 1.0)) * pa))[0]
+    pr_half = 1.0 + 0.25 * (pr - 1.0)
+    half, _, t2_half = airpath.compressor(ap, p.thermo, jnp.asarray(0.5 * w), jnp.asarray(pr_half * pa))
     assert float(half) == pytest.approx(0.5 * float(ap.m_rated), rel=1e-9)
+    assert float(ap.eta_speed_drop) == 0.4                        # the bundled estimate
+    eta_half = float(ap.eta_c) * (1.0 - 0.4 * 0.25)
+    assert float(t2_half) == pytest.approx(t1 * (1.0 + (pr_half ** ((k - 1.0) / k) - 1.0) / eta_half), rel=1e-9)
     line = [float(airpath.compressor(ap, p.thermo, jnp.asarray(w), jnp.asarray(q * pa))[0])
             for q in np.linspace(2.0, pr + 0.5, 8)]
     assert all(b < a for a, b in zip(line, line[1:]))

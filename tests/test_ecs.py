@@ -412,14 +412,14 @@ def test_failed_start_retries_then_stays_stopped_until_ordered_again(loop):
     # 4 s on air, 2 s wait, three attempts, then stopped; the order withdrawn at 21 s and
     # given at 24 s. After the last attempt the crank rocks on the compression of its
     # sealed cylinders (to -9 rpm, measured; the start-air valve's non-return valve keeps
-    # the charge in) and is at rest from about 22.3 s: the 0-200 rpm pickups read the
+    # the charge in) and is at rest from about 23.2 s: the 0-200 rpm pickups read the
     # backward turn as invalid, and a start ordered then trips on lost pickups.
     assert modes.detail.tolist()[:8] == ["starting_air", "start_wait"] * 3 + ["stopped", "starting_air"]
     assert modes.t_s.tolist()[:8] == pytest.approx([0.01, 4.01, 6.01, 10.01, 12.01, 16.01, 18.01, 24.0], abs=0.015)
     assert alarm_times(ev, "start_retry")[0] == pytest.approx(4.01, abs=0.015)
     assert alarm_times(ev, "start_failed") == pytest.approx([18.01], abs=0.015)
     assert alarm_times(ev, "start_failed", "off") == pytest.approx([24.0], abs=0.015)
-    rest = (g.t_s > 23.0) & (g.t_s < 24.0)
+    rest = (g.t_s > 23.5) & (g.t_s < 24.0)
     assert np.all(g.speed_rpm.values[rest] == 0.0)          # at rest before the new order
     assert g.inj_ms_1.max() == 0.0                           # never fuel without rail pressure
     assert g.speed_rpm.max() > 10.0                          # the air did turn it

@@ -80,9 +80,10 @@ kind = "always"
 signal = "speed_cycle_rpm"
 min = 59.3
 max = 60.7
-from_s = 3.0
-# (0.7 rpm: the steady run holds 60.1 rpm; speed_cycle_rpm times each cycle to the 1 ms
-# step, 0.06 rpm at 60 rpm)
+from_s = 5.0
+# (0.7 rpm: the steady run holds 59.46 rpm and above from 5 s, once its integrator has made up
+# for its warm start's propeller-law fuel, about 4 % short of the plant's part-load
+# consumption; speed_cycle_rpm times each cycle to the 1 ms step, 0.06 rpm at 60 rpm)
 scenarios = ["*_60rpm"]
 
 [[requirement]]

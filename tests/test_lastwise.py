@@ -75,8 +75,8 @@ def test_plant_step_agrees_with_vmapped_step(x62, dtype, mixed):
     state: a mixed batch (start air, a start, faults in different segments, gas operation:
     none of the step's batch-level skips applies) and two copies of one warm diesel
     scenario (all apply). Integers (steps, cycle counts, segments) and flags equal; floats
-    to rounding, 3e-4 (float32) or 1e-12 (float64) of each leaf's largest magnitude (found:
-    1.6e-4 on a cylinder's temperature, and 5e-15). float32 is only held to its own
+    to rounding, 5e-4 (float32) or 1e-12 (float64) of each leaf's largest magnitude (found:
+    3.7e-4 on a burning cylinder's heat rate, and 5e-15). float32 is only held to its own
     accumulated rounding, which wall heat and the nozzle law up to 0.995 raised from 5.5e-6:
     the same scenario ends at 1442.55 K alone, 1442.31 K in a batch (the vmapped layout),
     1442.55 K through lastwise, 1442.52 K in float64; float64 is the layouts' check of
@@ -93,7 +93,7 @@ def test_plant_step_agrees_with_vmapped_step(x62, dtype, mixed):
         return plant.step(params, sc, s, i, BatchGate(AXIS))
     want, got = _vmapped_and_lastwise(step, (state, scen, inp), first=("fb_ring", "table.rows"), n_calls=1600)
     assert int(want.step[0]) == 1600
-    tol = 3e-4 if dtype == "float32" else 1e-12
+    tol = 5e-4 if dtype == "float32" else 1e-12
     for (path, w), g in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
         w, g, where = np.asarray(w), np.asarray(g), jax.tree_util.keystr(path)
         if where in PEAK_ANGLES and dtype == "float32":

@@ -46,7 +46,8 @@ def compressor(ap: AirPathParams, th, omega, p_scav):
     phi = 1.0 + (1.0 - (pr - 1.0) / ((ap.pr_rated - 1.0) * n * n)) / ap.slope
     phi = jnp.clip(phi, 0.0, 1.0 + 1.0 / ap.slope)
     flow = ap.m_rated * n * phi * (omega / ap.omega_rated >= OMEGA_FLOOR)
-    eta = jnp.maximum(ap.eta_c * (1.0 - ap.eta_drop * (phi - 1.0) ** 2), 0.2 * ap.eta_c)
+    eta = jnp.maximum(ap.eta_c * (1.0 - ap.eta_drop * (phi - 1.0) ** 2 - ap.eta_speed_drop * (1.0 - n) ** 2),
+                      0.2 * ap.eta_c)
     kappa = 1.0 + th.r[0] / species_cv(th, 0, ap.t_amb, jnp)
     rise = jnp.maximum(pr, 1.0) ** ((kappa - 1.0) / kappa) - 1.0
     t_out = ap.t_amb * (1.0 + rise / eta)

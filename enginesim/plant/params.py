@@ -88,6 +88,7 @@ class AirPathParams:
     slope: object
     eta_c: object
     eta_drop: object
+    eta_speed_drop: object
     omega_rated: object    # rad/s
     inertia: object        # kg m2
     turbine_cda: object    # m2
@@ -367,7 +368,8 @@ def _air_path(spec: EngineSpec, f) -> AirPathParams | None:
         p_amb=f(a.ambient_p_bar * BAR), t_amb=f(a.ambient_t_c + T0_C), v_scav=f(a.scavenge_volume_m3),
         v_exh=f(spec.receivers.exhaust_volume_m3), pr_rated=f(a.compressor_pressure_ratio),
         m_rated=f(a.compressor_flow_kg_s), slope=f(a.compressor_slope), eta_c=f(a.compressor_efficiency),
-        eta_drop=f(a.compressor_efficiency_drop), omega_rated=f(a.rotor_rated_rpm * RPM),
+        eta_drop=f(a.compressor_efficiency_drop), eta_speed_drop=f(a.compressor_efficiency_speed_drop),
+        omega_rated=f(a.rotor_rated_rpm * RPM),
         inertia=f(a.rotor_inertia_kg_m2), turbine_cda=f(a.turbine_area_cm2 * 1e-4), eta_t=f(a.turbine_efficiency),
         p_back=f(a.turbine_back_p_bar * BAR), cooler_eff=f(a.cooler_effectiveness),
         t_water=f(a.cooling_water_t_c + T0_C), blower_on=f(a.blower_on_bar * BAR),

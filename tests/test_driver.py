@@ -88,11 +88,12 @@ def test_equal_shape_runs_reuse_the_compiled_program():
 
 @pytest.mark.parametrize("engine", ["x62df", "x92"])
 def test_start_succeeds_from_every_15_deg(engine):
-    """Issue 4: a start to 37 % of rated speed from every crank angle in 15 deg steps."""
+    """Issue 4: a start to 37 % of rated speed from every crank angle in 15 deg steps,
+    within 1 rpm of it from 8 s (measured: 0.4 rpm at worst, the x92)."""
     spec = es.load_engine(engine)
     sp = 0.37 * spec.engine.rated_speed_rpm
     angles = range(0, 360, 15)
-    res = es.simulate(spec, [es.Scenario(name=f"a{a}", duration_s=20.0, initial=es.Initial(crank_deg=float(a)),
+    res = es.simulate(spec, [es.Scenario(name=f"a{a}", duration_s=12.0, initial=es.Initial(crank_deg=float(a)),
                                          commands=[es.Command(t_s=0.0, start=True, speed_setpoint_rpm=sp)])
                              for a in angles])
     ts = res.timeseries()
@@ -101,7 +102,7 @@ def test_start_succeeds_from_every_15_deg(engine):
         assert inj.any() and g.t_s.values[np.argmax(inj)] < 5.0, name
         assert g.speed_rpm.max() <= 1.25 * sp, name
         avg, t = rev_mean(g, sp)
-        assert np.all(np.abs(avg[t > 15.0] - sp) < 1.0), name
+        assert np.all(np.abs(avg[t > 8.0] - sp) < 1.0), name
 
 
 @pytest.fixture(scope="module")

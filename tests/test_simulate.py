@@ -374,29 +374,38 @@ def test_one_device_equals_all_devices(fused, one_device):
     assert_same_within_round_off(one_device, fused)
 
 
+def short():
+    """mixed() to 1.6 s: every fault has begun, and SHORT_WIN has a revolution in it."""
+    return [dataclasses.replace(s, duration_s=1.6) for s in mixed()]
+
+
+SHORT_WIN = es.Window(0.8, 1.6, scenarios=("rail_a_lost",))
+
+
 def twelve():
-    """mixed() three times over, the copies renamed and with their own seeds: 12 scenarios,
+    """short() three times over, the copies renamed and with their own seeds: 12 scenarios,
     16 rows on one device."""
     return [s if k == 0 else dataclasses.replace(s, name=f"{s.name}_{k}", seed=s.seed + 10 * k)
-            for k in range(3) for s in mixed()]
+            for k in range(3) for s in short()]
 
 
 @pytest.mark.parametrize("mode", ["fused", "host"])
-def test_tiles_give_the_same_results(one_device, mode):
+def test_tiles_give_the_same_results(mode):
     """tile_rows 8: the device runs its 16 rows as two tiles of 8, one after the other (in
     host mode each period, the carry updated in place); every table equals the run of all
     16 at once, bit for bit (a lax.map over reshaped tiles rounded differently). Each of
     the first four scenarios equals its run in a batch of four (8 rows), bit for bit."""
-    whole = es.simulate("x62df", twelve(), windows=[WIN], devices=1, tile_rows=16, mode=mode)
-    res = es.simulate("x62df", twelve(), windows=[WIN], devices=1, tile_rows=8, mode=mode)
+    whole = es.simulate("x62df", twelve(), windows=[SHORT_WIN], devices=1, tile_rows=16, mode=mode)
+    res = es.simulate("x62df", twelve(), windows=[SHORT_WIN], devices=1, tile_rows=8, mode=mode)
     assert res.manifest()["tile_rows"] == 8 and whole.manifest()["tile_rows"] == 16
     for name in ("timeseries", "cycles", "events", "scenarios", "crank"):
         pd.testing.assert_frame_equal(getattr(res, name)(), getattr(whole, name)())
-    small = one_device if mode == "fused" else es.simulate("x62df", mixed(), windows=[WIN], devices=1, mode=mode)
+    small = es.simulate("x62df", short(), windows=[SHORT_WIN], devices=1, mode=mode)
     assert small.manifest()["tile_rows"] == 8
     for name in ("timeseries", "cycles", "crank"):
         a = getattr(whole, name)()
-        a = a[a.scenario.astype(str).isin([s.name for s in mixed()])].reset_index(drop=True)
+        assert len(a), name
+        a = a[a.scenario.astype(str).isin([s.name for s in short()])].reset_index(drop=True)
         a["scenario"] = a.scenario.astype(str)
         b = getattr(small, name)().reset_index(drop=True)
         b["scenario"] = b.scenario.astype(str)

@@ -51,6 +51,16 @@ class BatchGate:
             return bundle.unpack(packed, jnp)
         return settle
 
+    def shortcut(self, flag, fast, full):
+        """fast() where the unbatched `flag` (an answer of this gate) holds, else full(): one
+        `lax.cond`, each branch's results packed into one vector per dtype (as `settler`'s,
+        so they are materialised once). The caller's contract: where flag holds, fast()
+        gives full()'s bits."""
+        shapes = jax.eval_shape(full)
+        bundle = Bundle.of(shapes, batched=False)
+        packed = lambda fn: lambda: bundle.pack(jax.tree.map(jnp.asarray, fn()), jnp)
+        return bundle.unpack(lax.cond(flag, packed(fast), packed(full)), jnp)
+
 
 def batch_gate(axis_name: str) -> BatchGate | None:
     """The gate for a step under `jax.vmap(..., axis_name=axis_name)`: batched on CPU;

@@ -11,7 +11,8 @@ from .state import CycleEval
 
 
 def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, fuel, heat,
-                 exh_out, exh_t, local1=None, *, burned, air, e_in, e_out, wall, m_flow, mass1, step1) -> CycleEval:
+                 exh_out, exh_t, local1=None, *, burned, air, e_in, e_out, wall, m_flow, mass1, step1,
+                 settle=lambda tree: tree) -> CycleEval:
     """Accumulate one step; latch and restart when a cylinder passes its BDC.
     p1, v0, v1, local0, exh_out (kg this step), exh_t: (C,); fuel (kg injected or admitted),
     heat (J released): (C, 3); burned kg, air (the fresh air where the cylinder closed in
@@ -23,7 +24,9 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
     computed (from the wrapped crank the state keeps), so that a BDC crossing is found in
     exactly one step: taken as local0 + dphi, it could round to just before BDC in one
     step and just after it in the next, and count the cycle twice (a lost revolution row,
-    found in the nightly run on one machine and not on another)."""
+    found in the nightly run on one machine and not on another).
+    settle: the step's `gate.settler`; the BDC crossings go through it, computed once
+    for the 28 results that read them, not inside each (docs/performance.md)."""
     work = ce.work + 0.5 * (ce.p_prev + p1) * (v1 - v0)            # trapezoidal p dV
     angle = wrap(local0 + dphi + jnp.pi) - jnp.pi
     higher = p1 > ce.pmax
@@ -40,6 +43,7 @@ def update_cycle(params: PlantParams, ce: CycleEval, p1, v0, v1, local0, dphi, f
     done = (dphi > 0.0) & (rel1 < rel0)
     # The first BDC after the start only starts counting: that cycle began mid-way.
     latch = done & (ce.cycles >= 0)
+    done, latch = settle((done, latch))
     reset, keep = done[:, None], latch[:, None]
     z = jnp.zeros_like(work)
     return CycleEval(

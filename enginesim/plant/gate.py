@@ -15,6 +15,9 @@ decides what the marks do:
 - `gate.settler(step)`: a function tree -> tree that the step passes a stage's results
   through so that they are computed once, not inside each consumer (`step` is the step
   counter, a value the gate may turn into a predicate the compiler cannot fold).
+- `gate.shortcut(flag, fast, full)`: fast() where the gate's answer `flag` holds, else
+  full(), with fast() the cheaper way to full()'s bits in that case (a constant zero
+  fault row where no fault has started); `EVERY` computes full().
 - `gate.batched`: whether the answers are batch-wide (the step only builds the
   one-slice-for-all branches where they are).
 
@@ -38,6 +41,8 @@ class Gate(Protocol):
 
     def settler(self, step): ...
 
+    def shortcut(self, flag, fast, full): ...
+
 
 class _Every:
     """The gate of a step evaluated on its own (or under a plain `jax.vmap`): per-scenario
@@ -52,6 +57,9 @@ class _Every:
 
     def settler(self, step):
         return lambda tree: tree
+
+    def shortcut(self, flag, fast, full):
+        return full()
 
     def __repr__(self):
         return "EVERY"

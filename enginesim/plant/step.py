@@ -161,14 +161,13 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     gate = EVERY if gate is None else gate
     t = _time(params, state)
     settle = gate.settler(state.step)
-    faults = _faults(scen.table, state.fault_seg, gate, 0, sensor_columns(scen.table.layout))
     # The crank is taken to turn at the current speed through the step; the cylinders see
     # volume and valve areas at both ends of it, and the torque they give back is averaged
     # over the same two ends, so gas work and shaft work agree.
     dphi = state.omega * params.dt_s
     local0 = state.crank - params.tdc_angle
 
-    act = settle(actuate(params, inputs, faults, local0, dphi, state.ev_lift, state.gav_pos))  # 1. actuation
+    act = actuation(params, scen, state, inputs, local0, dphi, gate, settle)               # 1. actuation
     fs = fuel_systems(params, state, inputs, act, local0, dphi, gate)                    # 2. fuel systems
     burn = heat_release(params, state, act, fs, dphi, settle)                            # 2b. combustion
     wall = wall_heat(params, state, burn, settle)                                        # 2c. wall heat
@@ -177,7 +176,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     mech = crank_motion(params, state, inputs, act, burn, cyl, dphi)                     # 4. mechanics
     ring, fb = feedback_signals(params, scen, state, inputs, act, cyl, gate)             # 5. feedback
     sensed, valid, held = sensor_readings(params, scen, state, t, fs, cyl, mech, fb, gate)  # 6. sensors
-    cycle = cycle_evaluation(params, state, sensed, fs, burn, wall, cyl, mech, local0, dphi)  # 7. evaluation
+    cycle = cycle_evaluation(params, state, sensed, fs, burn, wall, cyl, mech, local0, dphi, settle)  # 7. evaluation
 
     # the next step's look-ups, set on the new state
     burned1, diesel1, gas1 = cyl.species1
@@ -193,6 +192,20 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
         gas_burn_total=fs.gas_burn[0], gas_burn_left=fs.gas_burn[1], gas_burn_start=fs.gas_burn[2],
         fb_ring=ring, fb_out=fb, sensed=sensed, valid=valid, held=held, diag=act.diag, cycle=cycle,
         noise=state.noise, fault_seg=state.fault_seg))
+
+
+def actuation(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs, local0, dphi,
+              gate, settle):
+    """1. Actuation (`actuation.actuate`) with the step's fault row. Where no scenario of
+    the batch has a fault yet, actuate sees a constant zero row, whose terms XLA folds away
+    (docs/performance.md); the same bits as from the looked-up zeros."""
+    lo = sensor_columns(scen.table.layout)
+    run = lambda row: actuate(params, inputs, row, local0, dphi, state.ev_lift, state.gav_pos)
+    looked_up = lambda: run(_faults(scen.table, state.fault_seg, gate, 0, lo))
+    if not gate.batched:
+        return settle(looked_up())
+    zero = FaultRow(jnp.zeros(scen.table.rows.shape[-1:], scen.table.rows.dtype)[:lo], scen.table.layout, 0)
+    return gate.shortcut(_segments(state.fault_seg, gate)[0] == 0, lambda: run(zero), looked_up)
 
 
 def fuel_systems(params: PlantParams, state: PlantState, inputs: PlantInputs, act, local0, dphi, gate) -> Fuel:
@@ -383,7 +396,7 @@ def sensor_readings(params: PlantParams, scen: ScenarioParams, state: PlantState
 
 
 def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, burn: Burn, wall, cyl: Cylinders,
-                     crank: Crank, local0, dphi):
+                     crank: Crank, local0, dphi, settle):
     """7. Evaluation per cylinder and cycle (`evaluation.update_cycle`): from the sensed
     cylinder pressure pmax, its angle and IMEP; from the plant the fuel, heat, wall heat,
     trapped air and the balances."""
@@ -402,4 +415,4 @@ def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, b
                         air=jnp.where(sealed1 & ~sealed0, cyl.masses1[0], -1.0),
                         e_in=burn.heat_w * dt + h_in, e_out=cyl.work * dt + h_in - cyl.h_flow * dt + wall * dt,
                         wall=wall * dt,
-                        m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1, step1=state.step + 1)
+                        m_flow=sum(flows) * dt + burn.injected, mass1=cyl.mass1, step1=state.step + 1, settle=settle)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -295,7 +296,9 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         rec_alpha=1.0 - math.exp(-dt_s / rec.response_time_s),
         exh_volume=rec.exhaust_volume_m3,
     )
-    f = lambda v: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
+    # numpy leaves, put on the device in one transfer at the end: a jnp.asarray per leaf (139)
+    # was a dispatch each, 24 ms of every call's set-up
+    f = lambda v: np.asarray(np.asarray(v, dtype=np.float64), dtype=dtype)
     fp = spec.fuel_pumps
     displacement = math.pi / 4 * (fp.plunger_diameter_mm / 1e3) ** 2 * fp.effective_stroke_mm / 1e3
     main_vmax = fp.plungers * fp.strokes_per_rev * displacement * spec.engine.rated_speed_rpm / 60.0
@@ -312,7 +315,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
     span = np.array([sen.hi for sen, _ in channels]) - lo
     fb = spec.feedback
     cm = spec.combustion
-    return PlantParams(
+    return jax.device_put(PlantParams(
         n_cyl=g.cylinders, n_inj=spec.injectors.per_cylinder,
         n_pilot=pil.injectors.per_cylinder if pil else 0, n_pumps=fp.count, n_ccm=spec.ccm.count,
         n_act=offset,
@@ -347,7 +350,7 @@ def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> P
         servo_bar=f(fb.servo_oil_bar), tc_table=f(fb.tc_speed_rpm),
         sensor_src=tuple(int(i) for i in src), sensor_min=f(lo - 0.25 * span), sensor_max=f(lo + 1.25 * span),
         valid_lo=f(lo - 0.0125 * span), valid_hi=f(lo + 1.03125 * span), p_cyl_sensor=tuple(int(i) for i in pcyl),
-    )
+    ))
 
 
 def _wiebe(cm, f) -> WiebeParams | None:

@@ -75,6 +75,11 @@ def with_faults(base: ScenarioParams, params: PlantParams, *, seed: int = 0, fau
     """base with this seed and these fault tuples (`scenario_params`): a batch of scenarios
     with the engine file's feedback and noise builds those once and this per scenario."""
     dtype = params.dt_s.dtype
-    return dataclasses.replace(base, seed=np.asarray(np.uint32(seed % 2 ** 32)),
-                               faults=fault_slots(faults, n_slots, dtype),
-                               table=fault_table(faults, target_counts(params), n_windows, dtype, n_breaks=2 * n_slots))
+    return with_seed(dataclasses.replace(base, faults=fault_slots(faults, n_slots, dtype),
+                                         table=fault_table(faults, target_counts(params), n_windows, dtype,
+                                                           n_breaks=2 * n_slots)), seed)
+
+
+def with_seed(sp: ScenarioParams, seed: int) -> ScenarioParams:
+    """sp with this seed (its noise's counter base, modulo 2^32)."""
+    return dataclasses.replace(sp, seed=np.asarray(np.uint32(seed % 2 ** 32)))

@@ -16,7 +16,7 @@ import numpy as np
 from .fuel import LATE_RAD
 from .kinematics import piston_sc
 from .params import PlantParams
-from .thermo import energy, mixture
+from .thermo import Powers, species_cv, species_u
 
 WALL_SHARE = 0.07    # estimate: wall heat's share of the fuel energy (6-7 % measured on the propeller curve)
 BURN_DEG = 35.0      # estimate: the steady cycle's heat release, rectangular in crank angle from the SOI
@@ -59,6 +59,18 @@ def _overlap(a0, a1, b0, b1):
     return np.maximum(np.minimum(a1, b1) - np.maximum(a0, b0), 0.0)
 
 
+def _air_and_burned(th, air, burned, t):
+    """(gas constant, c_v, sensible energy) of air and burned gas at t, numpy: the bits of
+    `thermo.mixture` and `thermo.energy` of (air, burned, 0, 0) (their zero species add
+    exact zeros), with the powers of t taken once for both (the running start's set-up
+    was most of a warm batch's: docs/performance.md)."""
+    pw = Powers(t, np)
+    total = air + burned
+    r = (air * th.r[0] + burned * th.r[1]) / total
+    cv = (air * species_cv(th, 0, pw, np) + burned * species_cv(th, 1, pw, np)) / total
+    return r, cv, air * species_u(th, 0, pw, np) + burned * species_u(th, 1, pw, np)
+
+
 def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
     """(mass kg, temperature K, burned gas kg, unburnt diesel kg), each shaped like `local`
     (rad after TDC; any shape, e.g. (K, C) for K initial conditions), float64: the
@@ -89,22 +101,21 @@ def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
     air = np.asarray(p_trap, np.float64) * vol[0] / (float(th.r[0]) * np.asarray(t_trap, np.float64))
     burned = np.zeros_like(air)
     temp = np.broadcast_to(np.asarray(t_trap, np.float64), air.shape)
-    zero = np.zeros_like(air)
     fuel_kg = np.where(end > soi + LATE_RAD, np.asarray(fuel_kg, np.float64), 0.0)
     used = np.zeros_like(air)
     for k in range(N_SUB):
         fuel = np.minimum(fuel_kg * _overlap(angles[k], angles[k + 1], soi, soi + burn) / burn, air / afr)
-        after = (air - afr * fuel, burned + (1.0 + afr) * fuel, zero, zero)
-        mass = after[0] + after[1]
+        air1, burned1 = air - afr * fuel, burned + (1.0 + afr) * fuel
+        mass = air1 + burned1
         dv = vol[k + 1] - vol[k]
-        r0, _ = mixture(th, (air, burned, zero, zero), temp)
+        r0, _, u_start = _air_and_burned(th, air, burned, temp)
         p0 = (air + burned) * r0 * temp / vol[k]
-        u0 = energy(th, (air, burned, zero, zero), temp) + fuel * heat
+        u0 = u_start + fuel * heat
         t1 = temp
         for _ in range(ITERATIONS):   # the energy balance with the pressure at both ends (trapezoidal p dV)
-            r1, cv = mixture(th, after, t1)
+            r1, cv, u1 = _air_and_burned(th, air1, burned1, t1)
             target = u0 - 0.5 * (p0 + mass * r1 * t1 / vol[k + 1]) * dv
-            t1 = t1 + (target - energy(th, after, t1)) / (mass * cv)
-        air, burned, temp, used = after[0], after[1], t1, used + fuel
+            t1 = t1 + (target - u1) / (mass * cv)
+        air, burned, temp, used = air1, burned1, t1, used + fuel
     unburnt = np.maximum(fuel_kg - used, 0.0)
     return air + burned + unburnt, temp, burned, unburnt

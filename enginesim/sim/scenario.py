@@ -239,8 +239,13 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     slots = [_slots(spec, s) for s in scenarios]
     # the engine file's feedback and noise, built once for the batch
     base = plant.scenario_params(spec, params)
-    scen = plant.stack([plant.scenario_arrays.with_faults(base, params, seed=s.seed, faults=x, n_slots=n_slots,
-                                                   n_windows=shape.fault_windows) for s, x in zip(scenarios, slots)])
+    # and each distinct fault list's tables once (a sweep's scenarios differ in their seeds)
+    tables = {}
+    for x in slots:
+        if repr(x) not in tables:
+            tables[repr(x)] = plant.scenario_arrays.with_faults(base, params, faults=x, n_slots=n_slots,
+                                                                n_windows=shape.fault_windows)
+    scen = plant.stack([plant.scenario_arrays.with_seed(tables[repr(x)], s.seed) for s, x in zip(scenarios, slots)])
     # one initial state per distinct initial condition (two compiled dispatches each, `plant.init_states`)
     keys = list(dict.fromkeys((s.initial.crank_deg, s.initial.speed_rpm, s.load.scale) for s in scenarios))
     initial = dict(zip(keys, plant.init_states(params, keys)))

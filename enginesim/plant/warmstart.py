@@ -16,7 +16,7 @@ import numpy as np
 from .fuel import LATE_RAD
 from .kinematics import piston_sc
 from .params import PlantParams
-from .thermo import Powers, species_cv, species_u
+from .thermo import Powers
 
 WALL_SHARE = 0.07    # estimate: wall heat's share of the fuel energy (6-7 % measured on the propeller curve)
 BURN_DEG = 35.0      # estimate: the steady cycle's heat release, rectangular in crank angle from the SOI
@@ -59,16 +59,27 @@ def _overlap(a0, a1, b0, b1):
     return np.maximum(np.minimum(a1, b1) - np.maximum(a0, b0), 0.0)
 
 
-def _air_and_burned(th, air, burned, t):
-    """(gas constant, c_v, sensible energy) of air and burned gas at t, numpy: the bits of
-    `thermo.mixture` and `thermo.energy` of (air, burned, 0, 0) (their zero species add
-    exact zeros), with the powers of t taken once for both (the running start's set-up
-    was most of a warm batch's: docs/performance.md)."""
-    pw = Powers(t, np)
-    total = air + burned
-    r = (air * th.r[0] + burned * th.r[1]) / total
-    cv = (air * species_cv(th, 0, pw, np) + burned * species_cv(th, 1, pw, np)) / total
-    return r, cv, air * species_u(th, 0, pw, np) + burned * species_u(th, 1, pw, np)
+def _air_and_burned(th, ndim: int):
+    """f(air, burned, t) -> (gas constant, c_v, sensible energy) of air and burned gas at
+    t (numpy, arrays of `ndim` dimensions): the bits of `thermo.mixture` and
+    `thermo.energy` of (air, burned, 0, 0) (their zero species add exact zeros; both
+    species' polynomials evaluated as one array, the same operations per element), with
+    the powers of t taken once. The running start's set-up was most of a warm batch's
+    (docs/performance.md)."""
+    col = lambda a: np.asarray(a[:2], np.float64).reshape((2,) + (1,) * ndim)
+    cv_c = [col(th.cv[:, j]) for j in range(4)]
+    u_c = [col(th.u[:, j]) for j in range(4)]
+    u_ref, cv_hi = col(th.u_ref), col(th.cv_hi)
+
+    def f(air, burned, t):
+        pw = Powers(t, np)
+        p = pw.p
+        cv = cv_c[0] + cv_c[1] * p[0] + cv_c[2] * p[1] + cv_c[3] * p[2]          # `thermo.species_cv`
+        u = u_c[0] * p[0] + u_c[1] * p[1] + u_c[2] * p[2] + u_c[3] * p[3] - u_ref + cv_hi * pw.excess  # `species_u`
+        total = air + burned
+        r = (air * th.r[0] + burned * th.r[1]) / total
+        return r, (air * cv[0] + burned * cv[1]) / total, air * u[0] + burned * u[1]
+    return f
 
 
 def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
@@ -103,17 +114,18 @@ def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
     temp = np.broadcast_to(np.asarray(t_trap, np.float64), air.shape)
     fuel_kg = np.where(end > soi + LATE_RAD, np.asarray(fuel_kg, np.float64), 0.0)
     used = np.zeros_like(air)
+    charge = _air_and_burned(th, air.ndim)
     for k in range(N_SUB):
         fuel = np.minimum(fuel_kg * _overlap(angles[k], angles[k + 1], soi, soi + burn) / burn, air / afr)
         air1, burned1 = air - afr * fuel, burned + (1.0 + afr) * fuel
         mass = air1 + burned1
         dv = vol[k + 1] - vol[k]
-        r0, _, u_start = _air_and_burned(th, air, burned, temp)
+        r0, _, u_start = charge(air, burned, temp)
         p0 = (air + burned) * r0 * temp / vol[k]
         u0 = u_start + fuel * heat
         t1 = temp
         for _ in range(ITERATIONS):   # the energy balance with the pressure at both ends (trapezoidal p dV)
-            r1, cv, u1 = _air_and_burned(th, air1, burned1, t1)
+            r1, cv, u1 = charge(air1, burned1, t1)
             target = u0 - 0.5 * (p0 + mass * r1 * t1 / vol[k + 1]) * dv
             t1 = t1 + (target - u1) / (mass * cv)
         air, burned, temp, used = air1, burned1, t1, used + fuel

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+from jax import lax
 
 TWO_PI = 2.0 * math.pi
 
@@ -74,3 +75,49 @@ def sincos(x):
     sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
     cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
     return sin, cos
+
+
+def log(x):
+    """Natural log of float x > 0 (finite, normal; no checks) by the exponent's bits and
+    the atanh series of the mantissa on [sqrt(1/2), sqrt(2)) (to s^9 in float32, s^17 in
+    float64: truncation below 3e-9 and 3e-16). XLA's CPU `log` and `log1p` ran at about
+    3 and 5 ns an element, several times a multiply-add polynomial (docs/performance.md)."""
+    f64 = x.dtype == jnp.float64
+    ints, bits, bias = (jnp.int64, 52, 1023) if f64 else (jnp.int32, 23, 127)
+    b = lax.bitcast_convert_type(x, ints)
+    frac = (b & ((1 << bits) - 1)) | (bias << bits)
+    m = lax.bitcast_convert_type(frac, x.dtype)                  # [1, 2)
+    e = ((b >> bits) - bias).astype(x.dtype)
+    big = m > math.sqrt(2.0)
+    m = jnp.where(big, 0.5 * m, m)
+    e = jnp.where(big, e + 1.0, e)
+    s = (m - 1.0) / (m + 1.0)                                     # |s| < 0.172
+    s2 = s * s
+    n = 8 if f64 else 4
+    poly = 1.0 / (2 * n + 1)
+    for j in range(n - 1, -1, -1):
+        poly = poly * s2 + 1.0 / (2 * j + 1)
+    return e * math.log(2.0) + 2.0 * s * poly
+
+
+# erfinv in float32: M. Giles, "Approximating the erfinv function" (GPU Computing Gems,
+# Jade Edition, 2011), its single-precision polynomials in w = -log(1 - x^2), central
+# (w < 5, in w - 2.5) and tail (in sqrt(w) - 3), highest power first
+_ERFINV_CENTRAL = (2.81022636e-08, 3.43273939e-07, -3.5233877e-06, -4.39150654e-06, 0.00021858087,
+                   -0.00125372503, -0.00417768164, 0.246640727, 1.50140941)
+_ERFINV_TAIL = (-0.000200214257, 0.000100950558, 0.00134934322, -0.00367342844, 0.00573950773,
+                -0.0076224613, 0.00943887047, 1.00167406, 2.83297682)
+
+
+def erfinv(x):
+    """The inverse error function of float x in (-1, 1): Giles' polynomials above in
+    float32 with `log` for w (XLA's `erf_inv` takes a `log1p` there), `lax.erf_inv` in
+    float64. Relative error about 1e-7 in float32 (Giles)."""
+    if x.dtype == jnp.float64:
+        return lax.erf_inv(x)
+    w = -log((1.0 - x) * (1.0 + x))
+    central, tail = w - 2.5, jnp.sqrt(w) - 3.0
+    p, q = _ERFINV_CENTRAL[0], _ERFINV_TAIL[0]
+    for a, b in zip(_ERFINV_CENTRAL[1:], _ERFINV_TAIL[1:]):
+        p, q = p * central + a, q * tail + b
+    return jnp.where(w < 5.0, p, q) * x

@@ -6,10 +6,9 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
-from jax import lax
 
 from . import fault_table as flt
-from .fastmath import take
+from .fastmath import erfinv, take
 from .params import PlantParams
 from .scenario_arrays import ScenarioParams
 
@@ -26,14 +25,14 @@ def _mix(x):
 
 def normal(seed, step, n: int, dtype):
     """n standard normal samples for this (seed, step): the inverse normal CDF of one hashed
-    counter each (sqrt(2) erfinv(2u - 1)): one hash and one erfinv, cheaper than
-    Box-Muller's two hashes, log, sqrt and cos (docs/performance.md)."""
+    counter each (sqrt(2) erfinv(2u - 1), `fastmath.erfinv`): one hash and one erfinv,
+    cheaper than Box-Muller's two hashes, log, sqrt and cos (docs/performance.md)."""
     i = jnp.arange(n, dtype=jnp.uint32)
     k = (seed.astype(jnp.uint32) * jnp.uint32(0x9E3779B9) + step.astype(jnp.uint32) * jnp.uint32(0x85EBCA6B)
          + i * jnp.uint32(0xC2B2AE35))
     # 2u - 1 on the odd multiples of 2^-23 in (-1, 1): exact in float32, symmetric, |z| < 5.3
     x = (2.0 * (_mix(k) >> 9).astype(dtype) + 1.0) * (1.0 / 8388608.0) - 1.0
-    return math.sqrt(2.0) * lax.erf_inv(x)
+    return math.sqrt(2.0) * erfinv(x)
 
 
 def with_noise(params: PlantParams, scen: ScenarioParams, state):

@@ -60,3 +60,22 @@ def test_packer_casts_to_one_dtype_and_back():
     arr = p.pack(t, dtype=np.float32)
     assert arr.shape == (2, 3) and arr.dtype == np.float32
     assert same(p.unpack(arr), t)
+
+
+def test_put_places_the_same_leaves_as_a_device_put_split_or_replicated():
+    """`devices.put` (packed per dtype, unpacked on the devices) against `jax.device_put` of
+    the tree itself: every leaf's bits, shape, dtype and sharding."""
+    from enginesim.execution.devices import put, replicated
+    from jax.sharding import NamedSharding, PartitionSpec
+    devs = jax.local_devices()[:2]
+    mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
+    t = tree(b=2)                          # one row a device on two
+    t["f"] = t["f"] * 1e30                 # values a cast through another dtype would change
+    rows = NamedSharding(mesh, PartitionSpec("batch"))
+    for tr, sharding, batched in ((t, rows, True),
+                                  ({"dt_s": np.float64(1e-3), "n": np.int32(7), "grid": np.arange(6.0).reshape(2, 3)},
+                                   replicated(devs), False)):
+        got, want = put(tr, sharding, batched=batched), jax.device_put(tr, sharding)
+        assert same(got, want)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            assert g.sharding.is_equivalent_to(w.sharding, g.ndim), (g.sharding, w.sharding)

@@ -10,7 +10,7 @@ way it does"): how a batch of plant steps runs fast on the machine at hand.
 The plant knows none of this; `enginesim.sim` (es.simulate) puts it together.
 """
 from .devices import (batch_sharding, configure_cpu_devices, enable_compilation_cache, fitting_batch, pick_devices,
-                      placement, replicated, return_free_memory, shard)
+                      placement, put, replicated, return_free_memory, shard)
 from .gate import BatchGate, batch_gate
 from .lastwise import Layout, lastwise
 from .packing import Bundle, Packer
@@ -18,4 +18,4 @@ from .tiles import TILE_ROWS_CPU, by_tiles, opaque_scan, pad_rows, tiling
 
 __all__ = ["BatchGate", "batch_gate", "Layout", "lastwise", "Bundle", "Packer", "TILE_ROWS_CPU", "by_tiles",
            "opaque_scan", "pad_rows", "tiling", "batch_sharding", "configure_cpu_devices", "enable_compilation_cache",
-           "fitting_batch", "pick_devices", "placement", "replicated", "return_free_memory", "shard"]
+           "fitting_batch", "pick_devices", "placement", "put", "replicated", "return_free_memory", "shard"]

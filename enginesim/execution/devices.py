@@ -7,9 +7,14 @@ import os
 import sys
 import time
 
+import functools
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .packing import Bundle
 
 
 _configured = [False]
@@ -116,6 +121,22 @@ def shard(tree, sharding: NamedSharding):
     """Place every leaf with a leading batch axis on the devices, split along it."""
     # one call for the whole tree: each call costs a fixed overhead
     return jax.device_put(tree, sharding)
+
+
+def put(tree, sharding: NamedSharding, batched: bool = True):
+    """`shard` (batched: every leaf split along its leading axis) or a copy of every leaf on
+    every device (batched False, `replicated`), in a few arrays: the leaves of each dtype
+    packed into one (`Bundle`; the large ones kept apart), put, and unpacked on the devices
+    by one compiled program (cached per layout). The same leaves, bit for bit. A put costs a
+    fixed overhead per array: 473 leaves of a warm batch took 28 ms, a tenth of its call
+    (docs/performance.md)."""
+    bundle = Bundle.of(tree, batched=batched)
+    return _unpacker(bundle, sharding)(jax.device_put(bundle.pack(tree, np), sharding))
+
+
+@functools.lru_cache(maxsize=64)
+def _unpacker(bundle: Bundle, sharding: NamedSharding):
+    return jax.jit(lambda arrays: bundle.unpack(arrays, jnp), out_shardings=sharding)
 
 
 def placement(devs):

@@ -4,11 +4,19 @@ shapes, dtypes), so a `Packer` is hashable and can be a static argument of a jit
 function."""
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import jax
 import numpy as np
+
+
+@functools.cache
+def dtype_name(dtype) -> str:
+    """np.dtype(dtype).name, looked up once per dtype (the property is slow Python: 1,410
+    look-ups were most of a 470-leaf bundle's 7 ms)."""
+    return np.dtype(dtype).name
 
 
 @dataclass(frozen=True)
@@ -21,7 +29,7 @@ class Packer:
     def of(cls, tree) -> "Packer":
         """From an example (arrays or ShapeDtypeStructs) with a leading batch axis."""
         leaves, treedef = jax.tree.flatten(tree)
-        return cls(treedef, tuple(tuple(x.shape[1:]) for x in leaves), tuple(np.dtype(x.dtype).name for x in leaves))
+        return cls(treedef, tuple(tuple(x.shape[1:]) for x in leaves), tuple(dtype_name(x.dtype) for x in leaves))
 
     @property
     def sizes(self):
@@ -54,6 +62,9 @@ class Packer:
         dtype = dtype or max((np.dtype(d) for d in self.dtypes if np.dtype(d).kind == "f"),
                              key=lambda d: d.itemsize, default=np.dtype("float32"))
         b = leaves[0].shape[0]
+        if xp is np:        # one copy, not one per leaf and another for the whole
+            return np.concatenate([np.asarray(x).reshape(b, -1) for x in leaves], axis=1, dtype=dtype,
+                                  casting="unsafe")
         return xp.concatenate([xp.reshape(xp.asarray(x), (b, -1)).astype(dtype) for x in leaves], axis=1)
 
     def unpack(self, arr, xp=np):
@@ -90,8 +101,9 @@ class Bundle:
             if batched and size > apart:
                 where.append((-1, 0))
                 continue
-            g = groups.setdefault(np.dtype(x.dtype).name, [])
-            where.append((list(groups).index(np.dtype(x.dtype).name), len(g)))
+            name = dtype_name(x.dtype)
+            g = groups.setdefault(name, [])
+            where.append((list(groups).index(name), len(g)))
             g.append(x if batched else jax.ShapeDtypeStruct((1, *x.shape), x.dtype))
         return cls(treedef, tuple(where), tuple(Packer.of(g) for g in groups.values()), batched)
 

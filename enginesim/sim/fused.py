@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec
 
 from .commands import CommandFrame, first_bad
-from ..execution import by_tiles, opaque_scan, placement, replicated, shard
+from ..execution import by_tiles, opaque_scan, placement, put, replicated
 from .records import plant_frame
 from .period import flag_commands, period, primed, ring_saved, where_b
 from .calls import TRACER_ERRORS, not_pure, sample, status_of, stepped
@@ -76,10 +76,10 @@ def fused_loop(run, params, controller, ctrl, rows, plant_carry, cycles, take, b
     commands held are the template frame at the scenarios' load."""
     sharding, mesh = placement(run.devs)
     inputs = dataclasses.replace(rows.template, load_scale=rows.load)
-    scen, table, template_b, load, win_start, plant_carry, ctrl, inputs = shard(
+    scen, table, template_b, load, win_start, plant_carry, ctrl, inputs = put(
         (*rows, plant_carry, ctrl, inputs), sharding)
     # the engine's parameters committed to every device once, not copied there per call
-    params = shard(params, replicated(run.devs))
+    params = put(params, replicated(run.devs), batched=False)
     carry, pending, done = (plant_carry, ctrl, inputs), None, 0
 
     def collect(first, rec, ring, counts):

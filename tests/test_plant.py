@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import enginesim as es
 from enginesim import plant
 from enginesim.plant import cylinders, thermo
 from enginesim.plant.mechanics import advance_speed, induced_torque
@@ -268,3 +269,15 @@ def test_filling_a_rigid_vessel_brings_the_flow_work(params64):
     lhs, rhs = np.asarray(m * u1 - m0 * u0), np.asarray((m - m0) * h_in)
     np.testing.assert_allclose(lhs, rhs, rtol=5e-3)
     assert np.all(np.asarray(t) > t_r + 40.0)
+
+
+def test_make_params_gives_one_params_per_engine_step_and_dtype(x62):
+    """Equal engine files, steps and dtypes share one (immutable) params; any other gives
+    its own, with its own step and dtype."""
+    again = es.load_engine("x62df")
+    a = plant.make_params(x62, dt_s=1e-3)
+    assert plant.make_params(again, dt_s=0.001, dtype="float32") is a
+    b = plant.make_params(x62, dt_s=5e-4)
+    c = plant.make_params(x62, dt_s=1e-3, dtype="float64")
+    assert b is not a and float(b.dt_s) == pytest.approx(5e-4)
+    assert c is not a and c.dt_s.dtype == np.float64 and a.dt_s.dtype == np.float32

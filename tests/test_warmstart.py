@@ -115,3 +115,19 @@ def test_a_running_start_does_not_dip_more_than_1pct(started, speed, crank):
     assert rev_mean.min() >= 0.99 * speed, rev_mean.min()
     scav = d.scav_p_bar.to_numpy()
     assert np.abs(scav[-50:].mean() / scav[:5].mean() - 1.0) < 0.01
+
+
+def test_remembered_charge_gives_sealed_charges_bits_and_is_read_only(params64):
+    """The running start's memo: a second call with equal arguments returns the kept
+    result, which is `sealed_charge`'s bit for bit, and cannot be written into."""
+    local = np.linspace(-1.5, 1.0, 6).reshape(1, 6)
+    args = (local, np.asarray([[3.2e5]]), np.asarray([[330.0]]), np.asarray([[0.02]]))
+    first = warmstart.remembered_charge(params64, *args)
+    again = warmstart.remembered_charge(params64, *(np.array(a) for a in args))
+    assert again is first
+    fresh = warmstart.sealed_charge(params64, *args)
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(first, fresh))
+    with pytest.raises(ValueError):
+        first[0][0, 0] = 1.0
+    other = warmstart.remembered_charge(params64, args[0], args[1] * 1.01, *args[2:])
+    assert other is not first and not np.array_equal(other[0], first[0])

@@ -6,6 +6,7 @@ is an array leaf. Engines with the same structure share one compiled program.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -245,7 +246,14 @@ def piston_travel(spec: EngineSpec, phi_rad: float) -> float:
 
 @entry
 def make_params(spec: EngineSpec, *, dt_s: float = 1e-3, dtype=jnp.float32) -> PlantParams:
-    """SI params for one engine. dtype float32 (default) or float64."""
+    """SI params for one engine. dtype float32 (default) or float64. Equal arguments give
+    the same (immutable) params, kept for the 8 most recent: built anew, they were a tenth
+    of a warm call's set-up (docs/performance.md)."""
+    return _params(spec, float(dt_s), jnp.dtype(dtype))
+
+
+@functools.lru_cache(maxsize=8)
+def _params(spec: EngineSpec, dt_s: float, dtype) -> PlantParams:
     dtype = jnp.dtype(dtype)
     g, sp, ev, sa, gas = spec.geometry, spec.scavenge_ports, spec.exhaust_valve, spec.start_air, spec.gas
     mech, rec = spec.mechanics, spec.receivers

@@ -82,4 +82,9 @@ def with_faults(base: ScenarioParams, params: PlantParams, *, seed: int = 0, fau
 
 def with_seed(sp: ScenarioParams, seed: int) -> ScenarioParams:
     """sp with this seed (its noise's counter base, modulo 2^32)."""
-    return dataclasses.replace(sp, seed=np.asarray(np.uint32(seed % 2 ** 32)))
+    return dataclasses.replace(sp, seed=seed_leaf(seed))
+
+
+def seed_leaf(seed: int) -> np.ndarray:
+    """A scenario's seed as its params hold it: uint32, modulo 2^32."""
+    return np.asarray(np.uint32(seed % 2 ** 32))

@@ -17,7 +17,7 @@ from .kinematics import piston
 from .params import RPM, PlantParams
 from .receivers import boundary
 from .thermo import charge_gas_constant
-from .warmstart import host_thermo, sealed_charge, steady_fuel, steady_load
+from .warmstart import host_thermo, remembered_charge, steady_fuel, steady_load
 from .wallheat import reference
 from ..jaxmode import entry
 
@@ -139,7 +139,7 @@ def init_states(params: PlantParams, initials, *, gas: bool = False) -> list[Pla
         local = np.stack([np.asarray(jnp.mod(points[i][0] - params.tdc_angle, 2.0 * math.pi)) for i in run])
         p_trap = np.asarray([[float(points[i][3][0])] for i in run])
         t_trap = np.asarray([[float(points[i][3][1])] for i in run])
-        charge = sealed_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
+        charge = remembered_charge(params, local, p_trap, t_trap, np.asarray([[points[i][4]] for i in run]))
         # numpy: eager ops cost 0.1 ms each
         r = charge_gas_constant(host_thermo(params), charge[0], charge[2], charge[3], 0.0)
         charges = {i: tuple(x[j] for x in charge + (r,)) + (points[i][4],) for j, i in enumerate(run)}

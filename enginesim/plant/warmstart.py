@@ -7,7 +7,9 @@ that steady point. Computed once per initial condition, on the host in float64.
 """
 from __future__ import annotations
 
+import collections
 import math
+import threading
 from types import SimpleNamespace
 
 import jax
@@ -23,6 +25,7 @@ BURN_DEG = 35.0      # estimate: the steady cycle's heat release, rectangular in
 N_SUB = 120          # sub-steps from the trapping angle to the cylinder's angle (at most about 2 deg each)
 ITERATIONS = 2       # of each sub-step's energy balance
 GEOMETRY = ("crank_radius", "rod_ratio", "clearance_volume", "piston_area")   # what `piston_sc` reads
+REMEMBERED = 64      # `remembered_charge`'s most recent calls kept
 
 
 def indicated_torque(params: PlantParams, omega: float, scale: float = 1.0) -> float:
@@ -131,3 +134,33 @@ def sealed_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
         air, burned, temp, used = air1, burned1, t1, used + fuel
     unburnt = np.maximum(fuel_kg - used, 0.0)
     return air + burned + unburnt, temp, burned, unburnt
+
+
+_memo: collections.OrderedDict = collections.OrderedDict()
+_memo_lock = threading.Lock()
+
+
+def remembered_charge(params: PlantParams, local, p_trap, t_trap, fuel_kg):
+    """`sealed_charge`, its result kept for the REMEMBERED most recent distinct arguments:
+    the same bits (a pure function of the engine's numbers it reads and the conditions),
+    read-only arrays. The running start's numpy loop was a third of a warm batch's set-up,
+    paid again by every call with the same starts (docs/performance.md)."""
+    th = host_thermo(params)
+    numbers = tuple(float(np.asarray(getattr(params, k))) for k in GEOMETRY + ("trap_angle", "soi_angle"))
+    numbers += (float(np.asarray(params.comb.afr[0])), float(np.asarray(params.lhvs[0])))
+    args = [np.asarray(x, np.float64) for x in (local, p_trap, t_trap, fuel_kg)]
+    key = (numbers, tuple(x.tobytes() for x in jax.tree_util.tree_leaves(th)),
+           tuple((x.shape, x.tobytes()) for x in args))
+    with _memo_lock:
+        hit = _memo.get(key)
+        if hit is not None:
+            _memo.move_to_end(key)
+            return hit
+    out = sealed_charge(params, *args)
+    for x in out:
+        x.setflags(write=False)
+    with _memo_lock:
+        _memo[key] = out
+        while len(_memo) > REMEMBERED:
+            _memo.popitem(last=False)
+    return out

@@ -12,6 +12,7 @@ the plant signals at that instant, the commands just issued and the controller's
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from functools import partial
@@ -61,7 +62,7 @@ def simulate(engine, scenarios, *, controller=None, timing: Timing | None = None
                        command_rows=batch.commands.t_s.shape[1], fault_windows=batch.scen.table.n_windows,
                        bus_windows=batch.bus_loss.shape[1])
     run = plan(spec, batch, timing, recording, execution, shape, checked)
-    controller = controller or ReferenceECS(spec, params, timing.ecs_period_s)
+    controller = controller or _reference_ecs(spec, timing.dt_s, execution.dtype, timing.ecs_period_s)
     check_protocol(controller)
     sink = RecordSink(batch.names, batch.duration_s, getattr(controller, "alarm_names", ()),
                       getattr(controller, "mode_names", {}), out=recording.out, part=recording.out_part,
@@ -87,6 +88,13 @@ def simulate(engine, scenarios, *, controller=None, timing: Timing | None = None
                         "device_kind": run.devs[0].device_kind, "wall_s": wall_s,
                         "controller": type(controller).__name__, "max_batch": run.max_batch,
                         "tile_rows": run.tile or run.rows // len(run.devs)})
+
+
+@functools.lru_cache(maxsize=8)
+def _reference_ecs(spec: EngineSpec, dt_s: float, dtype, period_s: float) -> ReferenceECS:
+    """The default controller, one per engine, step, dtype and ECS period (`make_params`
+    gives the same params for them): building it was 8 ms of a warm call's set-up."""
+    return ReferenceECS(spec, plant.make_params(spec, dt_s=dt_s, dtype=dtype), period_s)
 
 
 def _run_group(run: RunPlan, spec, params, batch, controller, sink, offset, bar):

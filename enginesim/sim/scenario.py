@@ -239,13 +239,16 @@ def make_batch(spec: EngineSpec, params: plant.PlantParams, scenarios, *, shape:
     slots = [_slots(spec, s) for s in scenarios]
     # the engine file's feedback and noise, built once for the batch
     base = plant.scenario_params(spec, params)
-    # and each distinct fault list's tables once (a sweep's scenarios differ in their seeds)
+    # and each distinct fault list's tables once, stacked once (a sweep's scenarios differ
+    # in their seeds), the seeds set as one array
+    keys = [repr(x) for x in slots]
     tables = {}
-    for x in slots:
-        if repr(x) not in tables:
-            tables[repr(x)] = plant.scenario_arrays.with_faults(base, params, faults=x, n_slots=n_slots,
-                                                                n_windows=shape.fault_windows)
-    scen = plant.stack([plant.scenario_arrays.with_seed(tables[repr(x)], s.seed) for s, x in zip(scenarios, slots)])
+    for k, x in zip(keys, slots):
+        if k not in tables:
+            tables[k] = plant.scenario_arrays.with_faults(base, params, faults=x, n_slots=n_slots,
+                                                          n_windows=shape.fault_windows)
+    scen = plant.stack([tables[k] for k in keys])
+    scen = dataclasses.replace(scen, seed=np.stack([plant.scenario_arrays.seed_leaf(s.seed) for s in scenarios]))
     # one initial state per distinct initial condition (two compiled dispatches each, `plant.init_states`)
     keys = list(dict.fromkeys((s.initial.crank_deg, s.initial.speed_rpm, s.load.scale) for s in scenarios))
     initial = dict(zip(keys, plant.init_states(params, keys)))

@@ -53,7 +53,7 @@ def sense(params: PlantParams, scen: ScenarioParams, f: flt.FaultRow, t, z, bank
     _, offset = f.active(flt.SENSOR_OFFSET)
     _, extra_noise = f.active(flt.SENSOR_NOISE)
     # the fault terms only where they are not zero, so that a zero row gives the bits of
-    # no fault terms at all (-0.0 + 0.0 is +0.0): `step._sensor_faults` counts on that
+    # no fault terms at all (-0.0 + 0.0 is +0.0): `step.with_fault_row` counts on that
     shift = offset + f.drift(t)
     sigma = jnp.where(extra_noise != 0.0, scen.sensor_noise + extra_noise, scen.sensor_noise)
     reading = jnp.where(shift != 0.0, value + shift, value) + z * sigma

@@ -56,31 +56,26 @@ def _segments(seg, gate):
 def _faults(table, seg, gate, lo=0, hi=None):
     """Columns lo:hi of the fault row of segment seg. Where every scenario of the batch is
     in the same segment (a sweep's faults share their times), the batch reads it as one
-    slice of the tables, not a gather per scenario; where every one is in segment 0 (no
-    fault has started yet), the row is zeros (`fault_table.fault_table`) and nothing is
-    read. The same row whichever way it is found; why it pays: docs/performance.md."""
+    slice of the tables, not a gather per scenario. The same row whichever way it is found;
+    why it pays: docs/performance.md."""
     # (the columns sliced from the row, in the branch: sliced from the table first, the
     # branches' common operand, the slice was a copy of the table every step)
     pick = lambda s: lax.dynamic_index_in_dim(table.rows, s, 0, keepdims=False)[lo:hi]
     if not gate.batched:
         return FaultRow(pick(seg), table.layout, lo)
     which, first = _segments(seg, gate)
-    zeros = lambda: jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:hi]
-    row = lax.switch(which, [zeros, lambda: pick(first), lambda: pick(seg)])
-    return FaultRow(row, table.layout, lo)
+    return FaultRow(lax.cond(which == 1, lambda: pick(first), lambda: pick(seg)), table.layout, lo)
 
 
-def _sensor_faults(table, seg, gate, stage):
-    """stage(row) for the sensors' columns of the fault row (`fault_table.sensor_columns`).
-    Where no scenario of the batch has a fault yet (most steps of most runs), stage sees
-    a constant zero row, whose terms XLA folds away (docs/performance.md). `sensors.sense`
-    gives the same bits from a zero row either way."""
-    lo = sensor_columns(table.layout)
-    looked_up = lambda: stage(_faults(table, seg, gate, lo))
-    if not gate.batched:
-        return looked_up()
-    zero = FaultRow(jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:], table.layout, lo)
-    return lax.cond(_segments(seg, gate)[0] == 0, lambda: stage(zero), looked_up)
+def with_fault_row(table, seg, gate, stage, lo=0, hi=None):
+    """stage(row) for columns lo:hi of the step's fault row (`_faults`). Where no scenario
+    of the batch has a fault yet (most steps of most runs), stage sees a constant zero row
+    (the table's row of segment 0, `fault_table.fault_table`), whose terms XLA folds away
+    (docs/performance.md): `gate.shortcut`, so stage must give the same bits from a zero
+    row either way (actuation and the sensors do)."""
+    zero = FaultRow(jnp.zeros(table.rows.shape[-1:], table.rows.dtype)[lo:hi], table.layout, lo)
+    return gate.shortcut(_segments(seg, gate)[0] == 0, lambda: stage(zero),
+                         lambda: stage(_faults(table, seg, gate, lo, hi)))
 
 
 class Fuel(NamedTuple):
@@ -167,7 +162,7 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
     dphi = state.omega * params.dt_s
     local0 = state.crank - params.tdc_angle
 
-    act = actuation(params, scen, state, inputs, local0, dphi, gate, settle)               # 1. actuation
+    act = actuation(params, scen, state, inputs, local0, dphi, gate)                       # 1. actuation
     fs = fuel_systems(params, state, inputs, act, local0, dphi, gate)                    # 2. fuel systems
     burn = heat_release(params, state, act, fs, dphi, settle)                            # 2b. combustion
     wall = wall_heat(params, state, burn, settle)                                        # 2c. wall heat
@@ -195,17 +190,12 @@ def step(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: P
 
 
 def actuation(params: PlantParams, scen: ScenarioParams, state: PlantState, inputs: PlantInputs, local0, dphi,
-              gate, settle):
+              gate):
     """1. Actuation (`actuation.actuate`) with the step's fault row. Where no scenario of
     the batch has a fault yet, actuate sees a constant zero row, whose terms XLA folds away
     (docs/performance.md); the same bits as from the looked-up zeros."""
-    lo = sensor_columns(scen.table.layout)
     run = lambda row: actuate(params, inputs, row, local0, dphi, state.ev_lift, state.gav_pos)
-    looked_up = lambda: run(_faults(scen.table, state.fault_seg, gate, 0, lo))
-    if not gate.batched:
-        return settle(looked_up())
-    zero = FaultRow(jnp.zeros(scen.table.rows.shape[-1:], scen.table.rows.dtype)[:lo], scen.table.layout, 0)
-    return gate.shortcut(_segments(state.fault_seg, gate)[0] == 0, lambda: run(zero), looked_up)
+    return with_fault_row(scen.table, state.fault_seg, gate, run, 0, sensor_columns(scen.table.layout))
 
 
 def fuel_systems(params: PlantParams, state: PlantState, inputs: PlantInputs, act, local0, dphi, gate) -> Fuel:
@@ -391,8 +381,9 @@ def sensor_readings(params: PlantParams, scen: ScenarioParams, state: PlantState
                    fs.gas_p / BAR]),
         f["scav"], f["exh_rec"], f["tc_speed"], f["servo_oil"],
         cyl.p1 / BAR, f["ev_pos"], f["gav_pos"], f["lube"], f["exh_temp"]])
-    return _sensor_faults(scen.table, state.fault_seg, gate,
-                          lambda f: sense(params, scen, f, t, state.noise, bank, state.held))
+    return with_fault_row(scen.table, state.fault_seg, gate,
+                          lambda f: sense(params, scen, f, t, state.noise, bank, state.held),
+                          sensor_columns(scen.table.layout))
 
 
 def cycle_evaluation(params: PlantParams, state: PlantState, sensed, fs: Fuel, burn: Burn, wall, cyl: Cylinders,

@@ -74,11 +74,22 @@ def with_names(frame: pd.DataFrame, legend: dict) -> pd.DataFrame:
     has ({code column: {code: name}}): a categorical (an Arrow dictionary column) whose
     categories are the legend's names in code order, so every part of a dataset has the
     same; a code the legend lacks is named by its number, a missing one (NaN) by none."""
-    cols = list(frame.columns)
-    for code, names in legend.items():
-        if code not in frame.columns or code + NAME_SUFFIX in frame.columns:
+    if not any(code in frame.columns and code + NAME_SUFFIX not in frame.columns for code in legend):
+        return frame
+    return pd.DataFrame(named_columns(dict(frame.items()), legend), index=frame.index)
+
+
+def named_columns(columns: dict, legend: dict) -> dict:
+    """`with_names` on {column: values}: the same columns, each code column of `legend`
+    followed by its `<code>_name` categorical. A chunk's table is built from this in one
+    go (a frame built, widened and reordered copied every column twice)."""
+    out = {}
+    for col, v in columns.items():
+        out[col] = v
+        names = legend.get(col)
+        if names is None or col + NAME_SUFFIX in columns:
             continue
-        v = np.asarray(frame[code])
+        v = np.asarray(v)
         finite = np.isfinite(v) if v.dtype.kind == "f" else np.ones(v.shape, bool)
         ints = np.where(finite, v, 0).astype(np.int64)
         label = {**names, **{int(k): str(int(k)) for k in np.unique(ints[finite]) if int(k) not in names}}
@@ -86,10 +97,8 @@ def with_names(frame: pd.DataFrame, legend: dict) -> pd.DataFrame:
         keys = np.array(sorted(label), np.int64)
         index = np.array([cats.index(label[k]) for k in keys], np.int64)
         where = index[np.searchsorted(keys, ints)] if len(v) else np.zeros(0, np.int64)
-        named = pd.Categorical.from_codes(np.where(finite, where, -1), categories=cats)   # no code: no name
-        frame = frame.assign(**{code + NAME_SUFFIX: named})
-        cols.insert(cols.index(code) + 1, code + NAME_SUFFIX)
-    return frame[cols]
+        out[col + NAME_SUFFIX] = pd.Categorical.from_codes(np.where(finite, where, -1), categories=cats)  # no code: no name
+    return out
 
 
 def final_names(timeseries: pd.DataFrame) -> dict:
@@ -188,6 +197,7 @@ class RecordSink:
         self.names, self.duration_s = tuple(names), np.asarray(duration_s, float)
         self.alarm_names, self.mode_names = tuple(alarm_names), dict(mode_names or {})
         self.legend = dict(legend or {})
+        self.scenario_dtype = pd.CategoricalDtype(self.names)     # validated once, not per chunk
         self.out = Path(out) if out is not None else None
         self.part = part
         self.frames, self.event_rows, self.parts = [], [], 0
@@ -211,8 +221,9 @@ class RecordSink:
                 names = column_names(k, None if v.ndim == 2 else v.shape[2])
                 cols.update({c: v if v.ndim == 2 else v[:, :, j] for j, c in enumerate(names)})
         rows = np.nonzero(keep)
-        frame = with_names(pd.DataFrame({"scenario": pd.Categorical.from_codes(rows[0] + offset, self.names),
-                                         "t_s": t_s[rows[1]], **{k: v[rows] for k, v in cols.items()}}), self.legend)
+        frame = pd.DataFrame(named_columns({"scenario": pd.Categorical.from_codes(rows[0] + offset,
+                                                                                  dtype=self.scenario_dtype),
+                                            "t_s": t_s[rows[1]], **{k: v[rows] for k, v in cols.items()}}, self.legend))
         if self.out is not None:
             write_parquet(frame.assign(scenario=frame.scenario.astype(str)),
                           self.out / "timeseries" / f"{self.part}-{self.parts:05d}.parquet", legend=self.legend)
